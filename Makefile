@@ -1,0 +1,34 @@
+# hip_jax: every command a user needs. `make test` and `make run` work on a fresh CPU-only machine.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+EXP ?= halfcheetah_target_velocity_inter
+AGENT ?= hip
+SEEDS ?= 1
+PRESET ?= smoke
+ARGS ?=
+
+.PHONY: install test run bench lint clean
+
+install: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[test]"
+	touch $@
+
+test: install
+	$(BIN)/python -m pytest -q tests
+
+run: install
+	$(BIN)/python -m hip_jax.run --exp $(EXP) --agent $(AGENT) --seeds $(SEEDS) --preset $(PRESET) $(ARGS)
+
+bench: install
+	$(BIN)/python benchmarks/env_throughput.py $(ARGS)
+
+lint: install
+	$(BIN)/ruff check src tests benchmarks experiments
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

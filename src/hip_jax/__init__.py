@@ -1,0 +1,25 @@
+"""hip_jax: adaptive world models (HiP-Dreamer) in JAX/Flax on MuJoCo MJX.
+
+Paper: "Adaptive World Models: Learning Behaviors by Latent Imagination Under Non-Stationarity".
+"""
+
+from __future__ import annotations
+
+import os
+
+__version__ = "0.1.0"
+
+
+def enable_compilation_cache(path: str | None = None) -> str:
+    """Turn on JAX's persistent compilation cache (on by default for the command line and tests).
+
+    The directory defaults to ``$HIP_JAX_CACHE`` or ``~/.cache/hip_jax/jax``.
+    """
+    import jax
+
+    path = path or os.environ.get("HIP_JAX_CACHE") or os.path.expanduser("~/.cache/hip_jax/jax")
+    os.makedirs(path, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
