@@ -1,0 +1,312 @@
+"""Checkpoints of the whole (seed-batched) train state, on top of ``orbax.checkpoint``.
+
+The train state is one pytree (see ``notes/architecture.md``: params and optimiser states,
+replay buffer, environment and acting states, PRNG keys, counters); a checkpoint saves it whole,
+together with a small JSON ``metadata`` dict (epoch, env steps, config hash, ...).
+
+Layout: ``DIRECTORY/<step>/{state,metadata}``, written by an ``ocp.CheckpointManager``. Orbax
+writes every step into ``<step>.orbax-checkpoint-tmp`` and renames it to ``<step>`` only once both
+items are on disk, so a process killed mid-save leaves at most a temporary folder behind. That
+folder is never reported by :meth:`Checkpointer.latest_step` (which lists finalised steps from the
+file system, not orbax's in-memory list, which already holds a step whose save is still running)
+and is removed when the next writer opens the directory.
+
+What is stored for the state: its leaves as a flat ``{"leaf_<i>": array}`` dict plus a manifest
+(key path, shape, dtype, kind of every leaf) inside the metadata item. Restoring walks a template
+pytree, checks its paths, shapes and dtypes against the manifest (``ValueError`` on any mismatch)
+and rebuilds each leaf as the template's kind: typed PRNG keys (``jax.random.key``, stored as
+``jax.random.key_data``) come back as typed keys of the template's implementation, raw ``uint32``
+keys as arrays, NumPy arrays as NumPy arrays, JAX arrays on the template's sharding (or the default
+device), Python and NumPy scalars as scalars of the same type. Zero-size leaves, which orbax
+refuses to write, are kept in the manifest only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+__all__ = ["Checkpointer"]
+
+_STATE, _META = "state", "metadata"
+
+
+def _is_key(x: Any) -> bool:
+    dtype = getattr(x, "dtype", None)
+    return dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
+
+
+def _key_impl(x: Any) -> Any:
+    """The PRNG implementation of a typed key array or of its ``ShapeDtypeStruct``
+    (``jax.random.key_impl``; its ``str`` is the name, e.g. ``threefry2x32``)."""
+    found = []
+
+    def probe(k):
+        found.append(jax.random.key_impl(k))
+        return k
+
+    jax.eval_shape(probe, jax.ShapeDtypeStruct(x.shape, x.dtype))
+    return found[0]
+
+
+def _kind(x: Any) -> str:
+    """How a leaf is rebuilt on restore: key:<impl>, jax, numpy, npscalar, or py:<type>."""
+    if _is_key(x):
+        return f"key:{_key_impl(x)}"
+    if isinstance(x, (jax.Array, jax.ShapeDtypeStruct)):
+        return "jax"
+    if isinstance(x, np.ndarray):
+        return "numpy"
+    if isinstance(x, np.generic):
+        return "npscalar"
+    if isinstance(x, (bool, int, float)):
+        return "py:" + type(x).__name__
+    raise ValueError(
+        f"unsupported leaf of type {type(x).__name__}; allowed: jax.Array (incl. typed PRNG keys), "
+        "jax.ShapeDtypeStruct (templates only), numpy.ndarray, numpy scalars, bool, int, float"
+    )
+
+
+def _spec(x: Any) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of the stored array of a leaf (key data for typed keys)."""
+    if _is_key(x):
+        x = jax.eval_shape(jax.random.key_data, jax.ShapeDtypeStruct(x.shape, x.dtype))
+    elif not isinstance(x, (jax.Array, jax.ShapeDtypeStruct, np.ndarray)):
+        x = np.asarray(x)
+    return tuple(int(d) for d in x.shape), np.dtype(x.dtype)
+
+
+def _manifest(tree: Any) -> list[dict]:
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    out = []
+    for path, leaf in leaves:
+        kind = _kind(leaf)
+        shape, dtype = _spec(leaf)
+        out.append(
+            {
+                "path": jax.tree_util.keystr(path),
+                "kind": kind,
+                "shape": list(shape),
+                "dtype": str(dtype),
+            }
+        )
+    return out
+
+
+def _stored(leaf: Any) -> Any:
+    if _is_key(leaf):
+        return jax.random.key_data(leaf)
+    if isinstance(leaf, (jax.Array, np.ndarray)):
+        return leaf
+    return np.asarray(leaf)
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"{type(x).__name__} is not JSON serialisable")
+
+
+def _device_sharding(leaf: Any) -> jax.sharding.Sharding:
+    sharding = getattr(leaf, "sharding", None)
+    return sharding if sharding is not None else jax.sharding.SingleDeviceSharding(jax.devices()[0])
+
+
+class Checkpointer:
+    """Saves and restores the whole train state pytree plus a JSON metadata dict.
+
+    Args:
+        directory: folder holding one sub-folder per saved step (created if missing).
+        max_to_keep: how many of the most recent complete checkpoints to keep (``None``: all).
+        async_save: if True (default) :meth:`save` returns once the arrays are copied off the
+            device and the files are written by a background thread; call :meth:`wait` before
+            depending on it. Otherwise :meth:`save` blocks until the step is finalised.
+        read_only: open an existing directory for restoring only (no saving, and temporary folders
+            of a writer that may still be running are left alone).
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        max_to_keep: int | None = 3,
+        *,
+        async_save: bool = True,
+        read_only: bool = False,
+    ):
+        if max_to_keep is not None and (
+            isinstance(max_to_keep, bool) or not isinstance(max_to_keep, int) or max_to_keep < 1
+        ):
+            raise ValueError(
+                f"max_to_keep={max_to_keep!r}; allowed: an int >= 1, or None (keep all)"
+            )
+        self.directory = os.path.abspath(os.fspath(directory))
+        if read_only and not os.path.isdir(self.directory):
+            raise ValueError(f"directory={self.directory!r} does not exist (read_only=True)")
+        self.max_to_keep = max_to_keep
+        self.read_only = read_only
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=max_to_keep,
+            create=not read_only,
+            cleanup_tmp_directories=not read_only,
+            enable_async_checkpointing=async_save,
+            read_only=read_only,
+        )
+        self._manager = ocp.CheckpointManager(
+            self.directory, options=options, item_names=(_STATE, _META)
+        )
+
+    # ------------------------------------------------------------------ queries
+    def all_steps(self) -> list[int]:
+        """Steps of the complete (finalised) checkpoints on disk, ascending."""
+        return sorted(int(s) for s in ocp.step.checkpoint_steps(self.directory))
+
+    def latest_step(self) -> int | None:
+        """The last complete checkpoint's step, ``None`` if there is none.
+
+        A save still running (or cut off by a killed process) is not complete and not reported.
+        """
+        steps = self.all_steps()
+        return steps[-1] if steps else None
+
+    # ------------------------------------------------------------------ save
+    def save(self, step: int, state: Any, metadata: Mapping[str, Any] | None = None) -> None:
+        """Save ``state`` (any pytree) and ``metadata`` (JSON-serialisable dict) as ``step``.
+
+        Steps must increase. Saving prunes to the last ``max_to_keep`` complete checkpoints.
+        """
+        if self.read_only:
+            raise ValueError(f"save(step={step}) on a read_only Checkpointer of {self.directory!r}")
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+            raise ValueError(f"step={step!r}; allowed: a non-negative int")
+        step = int(step)
+        self._manager.wait_until_finished()
+        last = self.latest_step()
+        if last is not None and step <= last:
+            raise ValueError(
+                f"step={step} is not after the latest saved step {last}; steps increase"
+            )
+        metadata = {} if metadata is None else metadata
+        if not isinstance(metadata, Mapping):
+            raise ValueError(f"metadata of type {type(metadata).__name__}; allowed: a dict")
+        try:
+            user = json.loads(json.dumps(dict(metadata), default=_json_default))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"metadata is not JSON serialisable: {err}") from None
+        leaves = jax.tree_util.tree_leaves(state)
+        manifest = _manifest(state)
+        arrays = {
+            f"leaf_{i:06d}": _stored(leaf)
+            for i, (leaf, m) in enumerate(zip(leaves, manifest, strict=True))
+            if int(np.prod(m["shape"])) > 0
+        }
+        args = ocp.args.Composite(
+            **{
+                _STATE: ocp.args.StandardSave(arrays),
+                _META: ocp.args.JsonSave({"user": user, "manifest": manifest}),
+            }
+        )
+        if not self._manager.save(step, args=args, force=True):
+            raise RuntimeError(f"orbax declined to save step {step} in {self.directory!r}")
+
+    def wait(self) -> None:
+        """Block until a running asynchronous save is finalised on disk."""
+        self._manager.wait_until_finished()
+
+    def close(self) -> None:
+        """Wait for pending saves and release orbax's resources."""
+        self._manager.close()
+
+    def __enter__(self) -> Checkpointer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ restore
+    def restore(self, step: int | None = None, like: Any = None) -> tuple[Any, dict]:
+        """Restore ``(state, metadata)`` of ``step`` (default: the latest complete one).
+
+        ``like`` is a template pytree with the structure, shapes and dtypes of the saved state:
+        concrete leaves or ``jax.ShapeDtypeStruct`` (e.g. from ``jax.eval_shape``). The result has
+        the template's structure; each leaf is rebuilt as the template leaf's kind (see module
+        docstring). A template that does not match the checkpoint raises ``ValueError``.
+        """
+        if like is None:
+            raise ValueError("restore needs like=<template pytree> (concrete or ShapeDtypeStruct)")
+        steps = self.all_steps()
+        if step is None:
+            if not steps:
+                raise FileNotFoundError(f"no complete checkpoint in {self.directory!r}")
+            step = steps[-1]
+        elif step not in steps:
+            raise ValueError(f"step={step!r} has no complete checkpoint; available: {steps}")
+        self._manager.reload()
+        saved = self._manager.restore(
+            step, args=ocp.args.Composite(**{_META: ocp.args.JsonRestore()})
+        )[_META]
+        leaves, treedef = jax.tree_util.tree_flatten(like)
+        _check_template(_manifest(like), saved["manifest"], step)
+        targets = {}
+        for i, leaf in enumerate(leaves):
+            shape, dtype = _spec(leaf)
+            if int(np.prod(shape)) == 0:
+                continue
+            sharding = (
+                _device_sharding(leaf)
+                if isinstance(leaf, (jax.Array, jax.ShapeDtypeStruct))
+                else None
+            )
+            targets[f"leaf_{i:06d}"] = jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
+        arrays = {}
+        if targets:
+            arrays = self._manager.restore(
+                step, args=ocp.args.Composite(**{_STATE: ocp.args.StandardRestore(targets)})
+            )[_STATE]
+        out = [_rebuild(leaf, arrays.get(f"leaf_{i:06d}")) for i, leaf in enumerate(leaves)]
+        return jax.tree_util.tree_unflatten(treedef, out), saved["user"]
+
+
+def _check_template(have: list[dict], saved: list[dict], step: int) -> None:
+    if len(have) != len(saved):
+        raise ValueError(
+            f"template has {len(have)} leaves, checkpoint step {step} has {len(saved)}; "
+            f"template paths {[m['path'] for m in have][:8]}..., "
+            f"saved paths {[m['path'] for m in saved][:8]}..."
+        )
+    for h, s in zip(have, saved, strict=True):
+        if h["path"] != s["path"]:
+            raise ValueError(f"template leaf {h['path']} where checkpoint has {s['path']}")
+        both_keys = h["kind"].startswith("key:") and s["kind"].startswith("key:")
+        if both_keys and h["kind"] != s["kind"]:
+            raise ValueError(f"leaf {h['path']}: template {h['kind']}, checkpoint {s['kind']}")
+        if list(h["shape"]) != list(s["shape"]) or h["dtype"] != s["dtype"]:
+            raise ValueError(
+                f"leaf {h['path']}: template {h['dtype']}{list(h['shape'])}, "
+                f"checkpoint {s['dtype']}{list(s['shape'])}"
+            )
+
+
+def _rebuild(template: Any, value: Any) -> Any:
+    """One restored leaf as the template leaf's kind."""
+    shape, dtype = _spec(template)
+    if value is None:  # zero-size leaf, never written
+        value = np.zeros(shape, dtype)
+    if _is_key(template):
+        data = jax.device_put(value, _device_sharding(template))
+        return jax.random.wrap_key_data(data, impl=_key_impl(template))
+    if isinstance(template, (jax.Array, jax.ShapeDtypeStruct)):
+        return jax.device_put(value, _device_sharding(template))
+    if isinstance(template, np.ndarray):
+        return np.array(value, dtype=dtype, copy=True)
+    if isinstance(template, np.generic):
+        return template.dtype.type(np.asarray(value).item())
+    return type(template)(np.asarray(value).item())

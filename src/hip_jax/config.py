@@ -1,0 +1,347 @@
+"""Frozen, validated configuration.
+
+:class:`AgentConfig` holds every hyperparameter of the agent (task inference, HiP-RSSM, behaviour
+learning). Defaults follow the paper (Appendix B.3: set encoder 240 units, latent task of 20
+dimensions, context of N = 20 transitions, KL balancing, target critic) and Dreamer v1 for
+everything the paper leaves to it (Hafner et al. 2020, ``dreamer.py`` ``define_config``).
+
+A config is a hashable frozen dataclass, so it can be closed over by jitted functions. Bad values
+raise ``ValueError`` on construction, before anything compiles::
+
+    cfg = AgentConfig.preset("tiny")
+    cfg = dataclasses.replace(cfg, task_source="none")   # validated again
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+TASK_SOURCES = ("inferred", "none", "oracle")
+CONTEXT_PADDINGS = ("mask", "zeros")
+TARGET_UPDATES = ("soft", "hard")
+
+
+def _fail(name: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"AgentConfig.{name}={value!r} is invalid: allowed {allowed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """Hyperparameters of HiP-Dreamer and its baselines.
+
+    Task inference (paper section 3.1, Appendix B.1):
+      task_source: ``"inferred"`` (HiP-Dreamer: ``l`` from the set encoder), ``"none"`` (vanilla
+        Dreamer: no task input anywhere) or ``"oracle"`` (the environment's true task vector stands
+        where ``l`` stands).
+      latent_task_size: dimensions of ``l`` (paper: 20).
+      set_encoder_units: width of the set encoder's shared and two separate layers (paper: 240).
+      context_size: N, transitions in the context FIFO (paper: 20).
+      context_padding: ``"mask"`` (missing transitions at an episode start contribute no
+        precision) or ``"zeros"`` (the paper: zero-padded transitions are encoded like real ones).
+      task_forgetting: in (0, 1]; the precision of a context transition of age k (0 = newest) is
+        multiplied by ``task_forgetting ** k``. 1.0 is the paper's plain aggregation.
+      task_prior_mean, task_prior_var: the Gaussian prior p_0(l) (elementwise).
+      task_min_var: added to the softplus of the set encoder's variance output.
+
+    HiP-RSSM (section 3.2; Dreamer v1 sizes): deter_size (GRU), stoch_size, hidden_size, min_std
+    (std = softplus(x) + min_std); MLP observation encoder and decoder of ``*_layers`` x
+    ``*_units`` ELU layers; reward, value and actor heads of ``units`` wide ELU layers.
+
+    Optimisation: Adam with ``adam_eps``, learning rates, global-norm clipping ``grad_clip``.
+    World-model loss: unit-variance Gaussian log-likelihoods of observation and reward (the reward
+    term scaled by ``reward_loss_scale``), plus ``kl_scale`` times the DreamerV2-balanced KL
+    (``kl_balance`` on the prior side) with ``free_nats`` applied to each balanced term.
+
+    Behaviour (section 3.3): lambda-returns with ``discount``, ``lambda_`` over ``horizon``
+    imagined steps; the critic target network is updated softly with ``target_tau`` every update
+    (``target_update="soft"``) or copied every ``target_period`` updates (``"hard"``).
+    Acting: Gaussian exploration noise of std ``expl_noise``, actions clipped to [-1, 1].
+
+    Data: ``batch_size`` sequences of ``seq_len`` steps per update.
+    """
+
+    # Task inference.
+    task_source: str = "inferred"
+    latent_task_size: int = 20
+    set_encoder_units: int = 240
+    context_size: int = 20
+    context_padding: str = "mask"
+    task_forgetting: float = 1.0
+    task_prior_mean: float = 0.0
+    task_prior_var: float = 1.0
+    task_min_var: float = 1e-4
+    # HiP-RSSM.
+    deter_size: int = 200
+    stoch_size: int = 30
+    hidden_size: int = 200
+    min_std: float = 0.1
+    encoder_layers: int = 2
+    encoder_units: int = 400
+    decoder_layers: int = 2
+    decoder_units: int = 400
+    # Heads.
+    units: int = 400
+    reward_layers: int = 2
+    value_layers: int = 3
+    actor_layers: int = 4
+    actor_init_std: float = 5.0
+    actor_mean_scale: float = 5.0
+    actor_min_std: float = 1e-4
+    # Optimisation.
+    model_lr: float = 6e-4
+    actor_lr: float = 8e-5
+    value_lr: float = 8e-5
+    grad_clip: float = 100.0
+    adam_eps: float = 1e-7
+    # World-model loss.
+    free_nats: float = 3.0
+    kl_scale: float = 1.0
+    kl_balance: float = 0.8
+    reward_loss_scale: float = 1.0
+    # Behaviour.
+    discount: float = 0.99
+    lambda_: float = 0.95
+    horizon: int = 15
+    target_update: str = "soft"
+    target_tau: float = 0.05
+    target_period: int = 100
+    expl_noise: float = 0.3
+    # Data.
+    batch_size: int = 50
+    seq_len: int = 50
+
+    def __post_init__(self):
+        if self.task_source not in TASK_SOURCES:
+            _fail("task_source", self.task_source, f"one of {TASK_SOURCES}")
+        if self.context_padding not in CONTEXT_PADDINGS:
+            _fail("context_padding", self.context_padding, f"one of {CONTEXT_PADDINGS}")
+        if self.target_update not in TARGET_UPDATES:
+            _fail("target_update", self.target_update, f"one of {TARGET_UPDATES}")
+        positive_ints = (
+            "latent_task_size", "set_encoder_units", "context_size", "deter_size", "stoch_size",
+            "hidden_size", "encoder_units", "decoder_units", "units", "horizon",
+            "target_period", "batch_size", "seq_len",
+        )
+        for name in positive_ints:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                _fail(name, value, "an integer >= 1")
+        for name in ("encoder_layers", "decoder_layers", "reward_layers", "value_layers",
+                     "actor_layers"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                _fail(name, value, "an integer >= 0")
+        positive = (
+            "task_prior_var", "task_min_var", "min_std", "actor_init_std", "actor_mean_scale",
+            "actor_min_std", "model_lr", "actor_lr", "value_lr", "grad_clip", "adam_eps",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not _is_real(value) or not value > 0:
+                _fail(name, value, "a finite number > 0")
+        non_negative = ("free_nats", "kl_scale", "reward_loss_scale", "expl_noise")
+        for name in non_negative:
+            value = getattr(self, name)
+            if not _is_real(value) or not value >= 0:
+                _fail(name, value, "a finite number >= 0")
+        if not _is_real(self.task_prior_mean):
+            _fail("task_prior_mean", self.task_prior_mean, "a finite number")
+        for name in ("task_forgetting", "target_tau", "discount"):
+            value = getattr(self, name)
+            if not _is_real(value) or not 0 < value <= 1:
+                _fail(name, value, "a number in (0, 1]")
+        for name in ("kl_balance", "lambda_"):
+            value = getattr(self, name)
+            if not _is_real(value) or not 0 <= value <= 1:
+                _fail(name, value, "a number in [0, 1]")
+
+    @property
+    def task_input_size(self) -> int | None:
+        """Size of ``l`` as the networks see it; ``None`` for oracle (the env's task size)."""
+        return {"inferred": self.latent_task_size, "none": 0, "oracle": None}[self.task_source]
+
+    @staticmethod
+    def preset(name: str, **overrides: Any) -> AgentConfig:
+        """A named size preset, with optional field overrides.
+
+        ``"paper"``: the paper's and Dreamer v1's sizes (the defaults). ``"tiny"``: small enough
+        that a jitted update compiles in well under a minute on a laptop CPU (tests).
+        """
+        if name not in PRESETS:
+            raise ValueError(f"unknown AgentConfig preset {name!r}: allowed {sorted(PRESETS)}")
+        fields = {f.name for f in dataclasses.fields(AgentConfig)}
+        bad = sorted(set(overrides) - fields)
+        if bad:
+            raise ValueError(f"unknown AgentConfig field(s) {bad}: allowed {sorted(fields)}")
+        return AgentConfig(**{**PRESETS[name], **overrides})
+
+
+def _is_real(value: Any) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and value == value and abs(value) != float("inf"))
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "tiny": dict(
+        latent_task_size=8, set_encoder_units=32, context_size=8, deter_size=32, stoch_size=8,
+        hidden_size=32, encoder_layers=2, encoder_units=64, decoder_layers=2, decoder_units=64,
+        units=64, reward_layers=2, value_layers=2, actor_layers=2, batch_size=8, seq_len=16,
+        horizon=5,
+    ),
+    # A few minutes on two CPU cores (``make run``): small networks, the paper's structure.
+    "smoke": dict(
+        latent_task_size=8, set_encoder_units=64, context_size=10, deter_size=64, stoch_size=16,
+        hidden_size=64, encoder_units=128, decoder_units=128, units=128, value_layers=2,
+        actor_layers=2, batch_size=16, seq_len=32, horizon=10, model_lr=1e-3, actor_lr=2e-4,
+        value_lr=2e-4,
+    ),
+}
+
+
+# ------------------------------------------------------------------------------------------------
+# Environment, training and run configuration (the trainer, hip_jax.train; the command line).
+
+SCHEDULES = ("none", "inter", "intra")
+
+
+def _check_int(owner: str, name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{owner}.{name}={value!r} is invalid: allowed an integer >= {low}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Which environment, which non-stationarity (Appendix C), and the action repeat R.
+
+    name: an entry of ``hip_jax.envs.names()``; perturbations: families (``hip_jax.envs``);
+    schedule: ``"none"``, ``"inter"`` (resampled at every reset) or ``"intra"`` (also every
+    ``period`` environment steps); ranges: ``((family, (low, high)), ...)`` overrides of the
+    paper's ranges. The name and families are checked against the registry by ``envs.make``
+    when the trainer is built, before anything compiles.
+    """
+
+    name: str = "halfcheetah"
+    perturbations: tuple = ()
+    schedule: str = "none"
+    period: int = 200
+    ranges: tuple = ()
+    action_repeat: int = 2
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"EnvConfig.name={self.name!r} is invalid: allowed a non-empty "
+                             "environment name (see hip_jax.envs.names())")
+        object.__setattr__(self, "perturbations", tuple(self.perturbations))
+        if not all(isinstance(p, str) for p in self.perturbations):
+            raise ValueError(f"EnvConfig.perturbations={self.perturbations!r} is invalid: "
+                             "allowed a tuple of family names")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"EnvConfig.schedule={self.schedule!r} is invalid: allowed one of "
+                             f"{SCHEDULES}")
+        _check_int("EnvConfig", "period", self.period, 1)
+        _check_int("EnvConfig", "action_repeat", self.action_repeat, 1)
+        if isinstance(self.ranges, dict):
+            object.__setattr__(self, "ranges", tuple(sorted(self.ranges.items())))
+        ranges = []
+        for item in self.ranges:
+            try:
+                family, (low, high) = item
+                low, high = float(low), float(high)
+            except (TypeError, ValueError):
+                raise ValueError(f"EnvConfig.ranges={self.ranges!r} is invalid: allowed "
+                                 "((family, (low, high)), ...)") from None
+            if not low <= high:
+                raise ValueError(f"EnvConfig.ranges[{family!r}]=({low}, {high}) is invalid: "
+                                 "allowed low <= high")
+            ranges.append((str(family), (low, high)))
+        object.__setattr__(self, "ranges", tuple(ranges))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The schedule of Algorithm 1 (Appendix B.2) and the run's bookkeeping.
+
+    num_envs: environments per seed (1 reproduces the paper); train_steps: C, gradient updates
+    per collected episode (each epoch does ``train_steps * num_envs`` so the train ratio stays the
+    paper's); seed_episodes: S random episodes first (rounded up to a multiple of num_envs);
+    env_steps: the budget of environment steps (action repeat included); eval_every: epochs
+    between evaluations (one compiled chunk); eval_episodes: X, run in parallel; context_warmup:
+    the first ``context_size`` steps of every episode use random actions (the paper's initial
+    context); episode_length: environment steps per episode, 0 = the environment's (1000);
+    replay_episodes: replay capacity in episodes, 0 = the whole budget; checkpoint_every: chunks
+    between checkpoints; keep_checkpoints: how many are kept.
+    """
+
+    num_envs: int = 1
+    train_steps: int = 100
+    seed_episodes: int = 5
+    env_steps: int = 1_000_000
+    eval_every: int = 25
+    eval_episodes: int = 10
+    context_warmup: bool = True
+    episode_length: int = 0
+    replay_episodes: int = 0
+    checkpoint_every: int = 1
+    keep_checkpoints: int = 3
+
+    def __post_init__(self):
+        for name in ("num_envs", "train_steps", "seed_episodes", "env_steps", "eval_every",
+                     "eval_episodes", "checkpoint_every", "keep_checkpoints"):
+            _check_int("TrainConfig", name, getattr(self, name), 1)
+        for name in ("episode_length", "replay_episodes"):
+            _check_int("TrainConfig", name, getattr(self, name), 0)
+        if not isinstance(self.context_warmup, bool):
+            raise ValueError(f"TrainConfig.context_warmup={self.context_warmup!r} is invalid: "
+                             "allowed true or false")
+
+    def episode_env_steps(self, env_episode_length: int) -> int:
+        if self.episode_length and self.episode_length > env_episode_length:
+            raise ValueError(f"TrainConfig.episode_length={self.episode_length} is invalid: "
+                             f"allowed 0 or at most the environment's {env_episode_length}")
+        return self.episode_length or env_episode_length
+
+    def episode_steps(self, env_episode_length: int, action_repeat: int) -> int:
+        """Agent steps per episode."""
+        return max(1, self.episode_env_steps(env_episode_length) // action_repeat)
+
+    def num_epochs(self, env_episode_length: int, action_repeat: int) -> int:
+        per_episode = self.episode_steps(env_episode_length, action_repeat) * action_repeat
+        seed = math.ceil(self.seed_episodes / self.num_envs) * self.num_envs * per_episode
+        return max(1, math.ceil((self.env_steps - seed) / (self.num_envs * per_episode)))
+
+    def num_chunks(self, env_episode_length: int, action_repeat: int) -> int:
+        return math.ceil(self.num_epochs(env_episode_length, action_repeat) / self.eval_every)
+
+    def replay_capacity(self, env_episode_length: int, action_repeat: int) -> int:
+        if self.replay_episodes:
+            return self.replay_episodes
+        epochs = self.num_chunks(env_episode_length, action_repeat) * self.eval_every
+        return math.ceil(self.seed_episodes / self.num_envs) * self.num_envs + \
+            epochs * self.num_envs
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One run: environment, agent and training configuration, and the experiment's name."""
+
+    env: EnvConfig = EnvConfig()
+    agent: AgentConfig = AgentConfig()
+    train: TrainConfig = TrainConfig()
+    name: str = "custom"
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> Config:
+        def ranges(r):
+            return tuple((f, tuple(b)) for f, b in r)
+
+        env = dict(d.get("env", {}))
+        if "ranges" in env:
+            env["ranges"] = ranges(env["ranges"])
+        return Config(env=EnvConfig(**env), agent=AgentConfig(**d.get("agent", {})),
+                      train=TrainConfig(**d.get("train", {})), name=d.get("name", "custom"))

@@ -1,0 +1,23 @@
+"""Environments: pure ``reset``/``step`` functions over a ``State`` pytree, on MuJoCo MJX.
+
+``make(name, perturbations=(), schedule="none", period=200, **ranges)`` builds one environment
+(see :mod:`hip_jax.envs.registry`); ``names()`` lists the names it accepts; ``wrap`` batches an
+environment with action repeat and auto-reset (:mod:`hip_jax.envs.wrappers`).
+"""
+
+from hip_jax.envs.base import Env, State
+from hip_jax.envs.perturbations import DEFAULT_RANGES, FAMILIES, SCHEDULES
+from hip_jax.envs.registry import make, names
+from hip_jax.envs.wrappers import BatchedEnv, wrap
+
+__all__ = [
+    "DEFAULT_RANGES",
+    "FAMILIES",
+    "SCHEDULES",
+    "BatchedEnv",
+    "Env",
+    "State",
+    "make",
+    "names",
+    "wrap",
+]

@@ -1,0 +1,216 @@
+"""HalfCheetah-v5, Hopper-v5 and Walker2d-v5 on MJX, with the paper's perturbations (Appendix C).
+
+The semantics are Gymnasium v5's (``gymnasium/envs/mujoco/*_v5.py``), with the model files loaded
+from the installed ``gymnasium`` package (``half_cheetah.xml``, ``hopper.xml``,
+``walker2d_v5.xml``: timestep, integrator and solver settings as they are):
+
+===============  ==========  ===========================  ==================================
+robot            frame skip  observation                  reward per environment step
+===============  ==========  ===========================  ==================================
+``halfcheetah``  5 (0.05 s)  ``qpos[1:]``, ``qvel`` (17)   ``v_x - 0.1 |a|^2``
+``hopper``       4 (0.008)   ``qpos[1:]``, ``clip(qvel,   ``v_x + healthy - 1e-3 |a|^2``
+                             -10, 10)`` (11)
+``walker2d``     4 (0.008)   as Hopper (17)               ``v_x + healthy - 1e-3 |a|^2``
+===============  ==========  ===========================  ==================================
+
+``v_x = (qpos[0] after - qpos[0] before) / dt``; ``healthy`` is 1 while healthy, evaluated after
+the step: Hopper ``qpos[1] > 0.7``, ``|qpos[2]| < 0.2`` and every entry of
+``concat(qpos, qvel)[2:]`` in (-100, 100); Walker2d ``0.8 < qpos[1] < 2`` and ``|qpos[2]| < 1``.
+An unhealthy state terminates the episode (``done``); HalfCheetah never terminates. ``truncated``
+is set at the ``episode_length``-th step (1000). Reset noise: HalfCheetah ``qpos0 + U(-0.1, 0.1)``
+and ``0.1 * N(0, 1)`` velocities; Hopper and Walker2d ``U(-5e-3, 5e-3)`` on both. The control cost
+uses the action as given (MuJoCo clamps ``ctrl`` to [-1, 1]; so does Gymnasium).
+
+``target_velocity`` (the objective change of Appendix C.2) replaces the forward term ``v_x`` by
+``-|v_x - v_target|``; the healthy reward, the control cost and the termination stay.
+
+A non-finite physics state (``qpos``, ``qvel``, observation or reward) ends the episode: ``done``
+and ``info["nan"]`` are 1, the observation is zeros and the reward 0.
+``info`` holds ``task`` (the oracle vector), ``nan`` and ``x_velocity``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+
+from hip_jax.envs.base import State
+from hip_jax.envs.perturbations import PerturbationConfig, Perturbations, parse_config
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotSpec:
+    """The Gymnasium v5 constants of one robot."""
+
+    xml: str
+    frame_skip: int
+    ctrl_cost_weight: float
+    feet: tuple[str, ...]
+    forward_reward_weight: float = 1.0
+    healthy_reward: float = 1.0
+    healthy_z: tuple[float, float] | None = None  # None: never terminates
+    healthy_angle: tuple[float, float] = (-math.inf, math.inf)
+    healthy_state: tuple[float, float] = (-math.inf, math.inf)
+    reset_noise: float = 5e-3
+    normal_qvel_noise: bool = False
+    clip_qvel: float | None = 10.0
+
+
+ROBOTS = {
+    "halfcheetah": RobotSpec(
+        "half_cheetah.xml", 5, 0.1, feet=("bfoot", "ffoot"), healthy_reward=0.0,
+        reset_noise=0.1, normal_qvel_noise=True, clip_qvel=None,
+    ),
+    "hopper": RobotSpec(
+        "hopper.xml", 4, 1e-3, feet=("foot_geom",), healthy_z=(0.7, math.inf),
+        healthy_angle=(-0.2, 0.2), healthy_state=(-100.0, 100.0),
+    ),
+    "walker2d": RobotSpec(
+        "walker2d_v5.xml", 4, 1e-3, feet=("foot_geom", "foot_left_geom"),
+        healthy_z=(0.8, 2.0), healthy_angle=(-1.0, 1.0),
+    ),
+}
+EPISODE_LENGTH = 1000
+
+
+def asset_path(xml: str) -> str:
+    """The path of a model file inside the installed gymnasium package."""
+    import gymnasium
+
+    return os.path.join(os.path.dirname(gymnasium.__file__), "envs", "mujoco", "assets", xml)
+
+
+def _between(x, bounds):
+    return (bounds[0] < x) & (x < bounds[1])
+
+
+class LocomotionEnv:
+    """One Gymnasium v5 robot on MJX (see the module docstring); follows ``base.Env``.
+
+    Attributes:
+      name, spec, config: the robot name, its :class:`RobotSpec`, the perturbation config.
+      observation_size, action_size, task_size, episode_length, dt: see ``base.Env``.
+      perturbations: the :class:`Perturbations` of this robot (``task_slices``, ``nominal()``).
+      mj_model, mjx_model: the ``mujoco.MjModel`` and the base ``mjx.Model``.
+    """
+
+    def __init__(self, name: str, config: PerturbationConfig,
+                 episode_length: int = EPISODE_LENGTH):
+        self.name, self.spec, self.config = name, ROBOTS[name], config
+        self.mj_model = mujoco.MjModel.from_xml_path(asset_path(self.spec.xml))
+        self.perturbations = Perturbations(config, self.mj_model, feet=self.spec.feet)
+        self.mjx_model = self.perturbations.prepare(mjx.put_model(self.mj_model, impl="jax"))
+        self._data0 = mjx.make_data(self.mjx_model, impl="jax")
+        m = self.mj_model
+        self.observation_size = m.nq - 1 + m.nv
+        self.action_size = m.nu
+        self.task_size = self.perturbations.task_size
+        self.episode_length = int(episode_length)
+        self.dt = float(m.opt.timestep) * self.spec.frame_skip
+
+    def __repr__(self) -> str:
+        c = self.config
+        return (f"LocomotionEnv({self.name!r}, perturbations={c.families}, "
+                f"schedule={c.schedule!r}, period={c.period})")
+
+    def model(self, params: dict):
+        """The ``mjx.Model`` in force for ``params`` (the base model when no family changes it)."""
+        return self.perturbations.model(self.mjx_model, params)
+
+    def nominal_params(self) -> dict:
+        """The unperturbed values of the configured families (``Perturbations.nominal``)."""
+        return self.perturbations.nominal()
+
+    def _obs(self, data) -> jax.Array:
+        qvel = data.qvel
+        if self.spec.clip_qvel is not None:
+            qvel = jnp.clip(qvel, -self.spec.clip_qvel, self.spec.clip_qvel)
+        return jnp.concatenate([data.qpos[1:], qvel])
+
+    def _healthy(self, data) -> jax.Array:
+        s = self.spec
+        if s.healthy_z is None:
+            return jnp.ones((), bool)
+        state = jnp.concatenate([data.qpos, data.qvel])[2:]
+        return (
+            _between(data.qpos[1], s.healthy_z)
+            & _between(data.qpos[2], s.healthy_angle)
+            & jnp.all(_between(state, s.healthy_state))
+        )
+
+    def reset(self, key: jax.Array) -> State:
+        """A new episode: fresh perturbation values and Gymnasium's reset noise."""
+        k_state, k_params, k_qpos, k_qvel = jax.random.split(key, 4)
+        params = self.perturbations.sample(k_params)
+        m, noise = self.mjx_model, self.spec.reset_noise
+        qpos = m.qpos0 + jax.random.uniform(k_qpos, (m.nq,), minval=-noise, maxval=noise)
+        if self.spec.normal_qvel_noise:
+            qvel = noise * jax.random.normal(k_qvel, (m.nv,))
+        else:
+            qvel = jax.random.uniform(k_qvel, (m.nv,), minval=-noise, maxval=noise)
+        data = self.perturbations.data(self._data0.replace(qpos=qpos, qvel=qvel), params)
+        data = mjx.forward(self.model(params), data)
+        zero = jnp.zeros((), qpos.dtype)
+        info = {"task": self.perturbations.task(params), "nan": zero, "x_velocity": zero}
+        return State(data=data, obs=self._obs(data), reward=zero, done=zero, truncated=zero,
+                     step=jnp.zeros((), jnp.int32), params=params, key=k_state, info=info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One environment step: ``frame_skip`` physics steps under the values in force."""
+        action = jnp.asarray(action)
+        if action.shape != (self.action_size,):
+            raise ValueError(f"action of shape {action.shape} for {self.name}: expected "
+                             f"({self.action_size},) (batch with jax.vmap or the wrapper)")
+        s, params, pert = self.spec, state.params, self.perturbations
+        model = self.model(params)
+        data = pert.data(state.data, params).replace(ctrl=pert.ctrl(action, params))
+        x_before = data.qpos[0]
+        data = jax.lax.fori_loop(0, s.frame_skip, lambda _, d: mjx.step(model, d), data)
+        x_velocity = (data.qpos[0] - x_before) / self.dt
+        obs = self._obs(data)
+        if "target_velocity" in pert.families:
+            forward = -jnp.abs(x_velocity - params["target_velocity"])
+        else:
+            forward = x_velocity
+        healthy = self._healthy(data)
+        reward = (s.forward_reward_weight * forward + s.healthy_reward * healthy
+                  - s.ctrl_cost_weight * jnp.sum(jnp.square(action)))
+        done = (~healthy).astype(obs.dtype) if s.healthy_z is not None else jnp.zeros_like(reward)
+        finite = (jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+                  & jnp.all(jnp.isfinite(obs)) & jnp.isfinite(reward))
+        obs = jnp.where(finite, obs, 0.0)
+        reward = jnp.where(finite, reward, 0.0).astype(obs.dtype)
+        done = jnp.where(finite, done, 1.0).astype(obs.dtype)
+        step = state.step + 1
+        truncated = (step >= self.episode_length).astype(obs.dtype)
+        new_params, key = pert.resample(params, state.key, step)
+        if new_params is not params:
+            data = pert.data(data, new_params)
+        info = {
+            "task": pert.task(new_params),
+            "nan": (~finite).astype(obs.dtype),
+            "x_velocity": jnp.where(finite, x_velocity, 0.0).astype(obs.dtype),
+        }
+        return State(data=data, obs=obs, reward=reward, done=done, truncated=truncated,
+                     step=step, params=new_params, key=key, info=info)
+
+
+def make(name: str, perturbations=(), schedule: str = "none", period: int = 200, *,
+         episode_length: int = EPISODE_LENGTH, **ranges) -> LocomotionEnv:
+    """A locomotion robot (one of :data:`ROBOTS`); see ``hip_jax.envs.make`` for the arguments.
+
+    ``episode_length`` (environment steps before ``truncated``, default 1000) may be shortened.
+    """
+    if name not in ROBOTS:
+        raise ValueError(f"unknown robot {name!r}; allowed: {tuple(ROBOTS)}")
+    if (isinstance(episode_length, bool) or not isinstance(episode_length, int)
+            or episode_length <= 0):
+        raise ValueError(f"episode_length={episode_length!r}: expected an int > 0")
+    config = parse_config(perturbations, schedule, period, **ranges)
+    return LocomotionEnv(name, config, episode_length)

@@ -1,0 +1,66 @@
+"""``make`` and ``names``: every environment hip_jax provides, by name.
+
+Locomotion robots (:mod:`hip_jax.envs.locomotion`) are built here; DMC names are dispatched to
+:mod:`hip_jax.envs.dmc` when that module is present (it is imported lazily, on first use).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from hip_jax.envs import locomotion
+
+
+def _dmc():
+    """The DMC module, or None where it does not exist (yet)."""
+    try:
+        return importlib.import_module("hip_jax.envs.dmc")
+    except ModuleNotFoundError as e:
+        if e.name == "hip_jax.envs.dmc":
+            return None
+        raise
+
+
+def names() -> tuple[str, ...]:
+    """Every name :func:`make` accepts: the locomotion robots, then the DMC environments."""
+    dmc = _dmc()
+    return tuple(locomotion.ROBOTS) + (tuple(dmc.names()) if dmc is not None else ())
+
+
+def make(name: str, perturbations=(), schedule: str = "none", period: int = 200, **ranges):
+    """Builds the environment ``name`` (one of :func:`names`).
+
+    Args:
+      name: ``halfcheetah``, ``hopper``, ``walker2d`` or a DMC name.
+      perturbations: families of :data:`hip_jax.envs.perturbations.FAMILIES` (a string or a
+        tuple of them), in any order; the oracle vector uses the canonical order.
+      schedule: ``none`` (nominal robot, no family allowed), ``inter`` (new values at every
+        reset) or ``intra`` (also every ``period`` environment steps).
+      period: environment steps between intra-episode changes, an int > 0.
+      **ranges: ``<family>=(low, high)`` overrides of the paper's ranges
+        (``wind=(-10, 10)`` N, ``joint=(-20, 20)`` Nm, ``mass=(0.1, 2.5)``,
+        ``friction=(0.1, 3.9)``, ``target_velocity=(-6, 6)`` m/s); ``mass_subset``
+        (``"random"`` or ``"all"``); ``episode_length`` (default 1000).
+
+    Returns:
+      an environment following :class:`hip_jax.envs.base.Env`.
+
+    Raises:
+      ValueError: for an unknown name, family, schedule or keyword, a range with low > high,
+        ``period <= 0`` and the other bad values listed in ``perturbations.parse_config``,
+        before any model is loaded or anything compiled.
+    """
+    if isinstance(name, str) and name in locomotion.ROBOTS:
+        return locomotion.make(name, perturbations, schedule, period, **ranges)
+    dmc = _dmc()
+    if dmc is not None and isinstance(name, str) and name in dmc.names():
+        kwargs = dict(ranges)
+        # forward only what differs from the defaults: DMC validates what it accepts
+        if perturbations not in ((), [], None):
+            kwargs["perturbations"] = perturbations
+        if schedule != "none":
+            kwargs["schedule"] = schedule
+        if period != 200:
+            kwargs["period"] = period
+        return dmc.make(name, **kwargs)
+    raise ValueError(f"unknown environment {name!r}; allowed: {names()}")

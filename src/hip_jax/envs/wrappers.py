@@ -1,0 +1,154 @@
+"""The batched training wrapper: E environments, action repeat R, auto-reset, in one jitted call.
+
+    benv = wrap(env, num_envs=E, action_repeat=R)      # or num_envs=(S, E): a batch shape
+    state = benv.reset(key)                            # leaves [E, ...]
+    state = benv.step(state, action)                   # action [E, action_size]
+
+One agent step applies the action R times (Dreamer's action repeat). Rewards are summed over the
+repeats; once an environment finishes (``done``, ``truncated`` or ``info["nan"]``) inside the
+repeat, its later repeats are skipped (the state is kept, nothing more is added to the reward).
+``episode_length`` is in agent steps: ``ceil(env.episode_length / R)`` (500 for 1000 steps and
+R = 2).
+
+The returned state describes the agent step just taken: ``reward`` (the sum), ``done``,
+``truncated`` and ``info["nan"]`` belong to that transition, and ``info["last_obs"]`` is its final
+observation. With ``auto_reset=True`` every finished environment is then reset at once, alone,
+with its own key (new perturbation values, new reset noise): ``obs``, ``data``, ``params``,
+``step`` and ``info["task"]`` are those of the new episode and ``info["first"]`` is 1 (the other
+``info`` entries still describe the transition). A trainer
+stores the transition ``(obs_t, a_t, reward, info["last_obs"], done)`` and starts a new episode
+where ``info["first"]`` is 1; without a reset ``last_obs == obs``. ``reset`` returns states with
+``info["first"] = 1``.
+
+With ``auto_reset=False`` (fixed-length collection: the trainer calls ``reset`` itself) a finished
+environment is frozen: its state no longer changes, its reward is 0 and its flags stay set.
+
+The physics is vmapped once over the flattened batch (``prod(num_envs)`` environments): nested
+vmaps of MJX have crashed on contact-rich models, so batch seeds x environments with
+``num_envs=(S, E)`` rather than vmapping this wrapper over seeds (which works, but nests).
+The reset of finished environments runs under a ``lax.cond`` on "any finished", so steps in
+which no episode ends cost no reset (under an outer vmap the cond becomes a select).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from hip_jax.envs.base import State
+
+WRAPPER_INFO = ("last_obs", "first")
+
+
+def _finished(state: State) -> jax.Array:
+    return (state.done > 0) | (state.truncated > 0) | (state.info["nan"] > 0)
+
+
+def _where(cond, new, old):
+    def pick(a, b):
+        c = jnp.reshape(cond, cond.shape + (1,) * (a.ndim - cond.ndim))
+        return jnp.where(c, a, b)
+
+    return jax.tree.map(pick, new, old)
+
+
+def _positive_int(name, value):
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name}={value!r}: expected an int > 0")
+    return value
+
+
+class BatchedEnv:
+    """A batch of environments with action repeat and auto-reset (see the module docstring).
+
+    Attributes:
+      env: the wrapped single environment.
+      batch_shape: leading axes of every state leaf (``(num_envs,)`` for an int).
+      num_envs: ``prod(batch_shape)``; action_repeat, auto_reset: as given.
+      observation_size, action_size, task_size: the wrapped environment's.
+      episode_length: agent steps per episode, ``ceil(env.episode_length / action_repeat)``.
+      dt: seconds of simulated time per agent step.
+    """
+
+    def __init__(self, env, num_envs, action_repeat: int = 1, auto_reset: bool = True):
+        shape = (num_envs,) if not isinstance(num_envs, (tuple, list)) else tuple(num_envs)
+        if not shape:
+            raise ValueError(f"num_envs={num_envs!r}: expected an int > 0 or a tuple of them")
+        for n in shape:
+            _positive_int("num_envs", n)
+        _positive_int("action_repeat", action_repeat)
+        if not isinstance(auto_reset, bool):
+            raise ValueError(f"auto_reset={auto_reset!r}: expected True or False")
+        self.env, self.batch_shape, self.num_envs = env, shape, math.prod(shape)
+        self.action_repeat, self.auto_reset = action_repeat, auto_reset
+        self.observation_size, self.action_size = env.observation_size, env.action_size
+        self.task_size = env.task_size
+        self.episode_length = -(-env.episode_length // action_repeat)
+        self.dt = env.dt * action_repeat
+
+    def _flat(self, tree):
+        k = len(self.batch_shape)
+        return jax.tree.map(lambda x: x.reshape((self.num_envs,) + x.shape[k:]), tree)
+
+    def _unflat(self, tree):
+        return jax.tree.map(lambda x: x.reshape(self.batch_shape + x.shape[1:]), tree)
+
+    @staticmethod
+    def _with_info(state: State, **extra) -> State:
+        info = {k: v for k, v in state.info.items() if k not in WRAPPER_INFO}
+        return state.replace(info={**info, **extra})
+
+    def reset(self, key: jax.Array) -> State:
+        """Resets every environment, each with its own key; leaves ``[*batch_shape, ...]``."""
+        states = jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+        first = jnp.ones_like(states.reward)
+        return self._unflat(self._with_info(states, last_obs=states.obs, first=first))
+
+    def _repeat(self, state: State, action: jax.Array) -> State:
+        """One agent step of one environment: R environment steps, frozen once finished."""
+        fin0 = jnp.zeros((), bool) if self.auto_reset else _finished(state)
+
+        def body(carry, _):
+            st, total, fin = carry
+            nxt = self.env.step(st, action)
+            st = _where(fin, st, nxt)
+            total = total + jnp.where(fin, 0.0, nxt.reward).astype(total.dtype)
+            return (st, total, fin | _finished(st)), None
+
+        total0 = jnp.zeros_like(state.reward)
+        (state, total, _), _ = jax.lax.scan(
+            body, (state, total0, fin0), None, length=self.action_repeat)
+        return state.replace(reward=total)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One agent step of every environment (see the module docstring for the outputs)."""
+        action = jnp.asarray(action)
+        want = self.batch_shape + (self.action_size,)
+        if action.shape != want:
+            raise ValueError(f"action of shape {action.shape}: expected {want} "
+                             "(batch_shape + (action_size,))")
+        flat = self._with_info(self._flat(state))
+        out = jax.vmap(self._repeat)(flat, action.reshape((self.num_envs, self.action_size)))
+        finished = _finished(out)
+        last_obs = out.obs
+        if self.auto_reset:
+            def reset_finished(st):
+                keys = jax.vmap(jax.random.split)(st.key)
+                fresh = jax.vmap(self.env.reset)(keys[:, 1])
+                return _where(finished, fresh, st)
+
+            new = jax.lax.cond(jnp.any(finished), reset_finished, lambda st: st, out)
+            info = {**out.info, "task": new.info["task"]}  # the rest describes the transition
+            new = new.replace(reward=out.reward, done=out.done, truncated=out.truncated,
+                              info=info)
+            first = finished.astype(out.reward.dtype)
+        else:
+            new, first = out, jnp.zeros_like(out.reward)
+        return self._unflat(self._with_info(new, last_obs=last_obs, first=first))
+
+
+def wrap(env, num_envs, action_repeat: int = 1, auto_reset: bool = True) -> BatchedEnv:
+    """``BatchedEnv(env, num_envs, action_repeat, auto_reset)``; bad values raise ValueError."""
+    return BatchedEnv(env, num_envs, action_repeat, auto_reset)

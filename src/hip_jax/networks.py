@@ -1,0 +1,175 @@
+"""Building blocks: MLPs, the heads of Dreamer v1, the few distributions we need, gradient clipping.
+
+Neither ``distrax`` nor TensorFlow Probability is a dependency: the diagonal-Gaussian and
+tanh-Normal formulas used by the HiP-RSSM and the actor are written out here (and tested against
+closed forms). All networks are MLPs with ELU activations, as Dreamer v1 uses for proprioceptive
+inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+def concat_task(x: jax.Array, task: jax.Array | None) -> jax.Array:
+    """``x`` with the task input appended on the last axis (unchanged when there is none).
+
+    ``task`` is ``None`` or has zero size on its last axis for ``task_source="none"``: the
+    networks then have no task input at all (their first kernels are narrower).
+    """
+    if task is None or task.shape[-1] == 0:
+        return x
+    task = jnp.broadcast_to(task, x.shape[:-1] + task.shape[-1:])
+    return jnp.concatenate([x, task], -1)
+
+
+class MLP(nn.Module):
+    """``layers`` Dense+ELU layers of ``units``, then a linear layer of ``out`` (if given)."""
+
+    layers: int
+    units: int
+    out: int | None = None
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for _ in range(self.layers):
+            x = nn.elu(nn.Dense(self.units)(x))
+        if self.out is not None:
+            x = nn.Dense(self.out)(x)
+        return x
+
+
+class Actor(nn.Module):
+    """Dreamer v1's action model pi(a | s, l): a tanh-transformed diagonal Normal (section 3.3).
+
+    Returns the pre-tanh ``(mean, std)`` with ``mean = mean_scale * tanh(x / mean_scale)`` and
+    ``std = softplus(y + raw_init_std) + min_std`` where ``softplus(raw_init_std) = init_std``.
+    """
+
+    action_size: int
+    layers: int
+    units: int
+    init_std: float = 5.0
+    mean_scale: float = 5.0
+    min_std: float = 1e-4
+
+    @nn.compact
+    def __call__(self, feat: jax.Array, task: jax.Array | None) -> tuple[jax.Array, jax.Array]:
+        x = MLP(self.layers, self.units, 2 * self.action_size)(concat_task(feat, task))
+        mean, raw_std = jnp.split(x, 2, -1)
+        raw_init_std = math.log(math.expm1(self.init_std))
+        mean = self.mean_scale * jnp.tanh(mean / self.mean_scale)
+        std = jax.nn.softplus(raw_std + raw_init_std) + self.min_std
+        return mean, std
+
+
+class ScalarHead(nn.Module):
+    """An MLP with one linear output, squeezed: reward model q(r | s, l) or critic v(s, l)."""
+
+    layers: int
+    units: int
+
+    @nn.compact
+    def __call__(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
+        return MLP(self.layers, self.units, 1)(concat_task(feat, task))[..., 0]
+
+
+# ----------------------------------------------------------------------------------------------
+# Distributions.
+
+
+class Gaussian(NamedTuple):
+    """A diagonal Gaussian, parameterised by mean and standard deviation (same shapes)."""
+
+    mean: jax.Array
+    std: jax.Array
+
+
+def gaussian_sample(key: jax.Array, dist: Gaussian) -> jax.Array:
+    """A reparameterised sample ``mean + std * eps``."""
+    return dist.mean + dist.std * jax.random.normal(key, dist.mean.shape, dist.mean.dtype)
+
+
+def gaussian_log_prob(x: jax.Array, dist: Gaussian) -> jax.Array:
+    """log N(x | mean, diag(std^2)), summed over the last axis."""
+    z = (x - dist.mean) / dist.std
+    return jnp.sum(-0.5 * z**2 - jnp.log(dist.std) - 0.5 * LOG_2PI, -1)
+
+
+def gaussian_kl(p: Gaussian, q: Gaussian) -> jax.Array:
+    """KL(p || q) of two diagonal Gaussians in closed form, summed over the last axis."""
+    var_ratio = (p.std / q.std) ** 2
+    t = ((p.mean - q.mean) / q.std) ** 2
+    return jnp.sum(0.5 * (var_ratio + t - 1.0 - jnp.log(var_ratio)), -1)
+
+
+def gaussian_entropy(dist: Gaussian) -> jax.Array:
+    """Differential entropy, summed over the last axis."""
+    return jnp.sum(0.5 * (1.0 + LOG_2PI) + jnp.log(dist.std), -1)
+
+
+def unit_gaussian_log_prob(x: jax.Array, mean: jax.Array, event_dims: int = 1) -> jax.Array:
+    """log N(x | mean, I) summed over the last ``event_dims`` axes (Dreamer's decoder heads)."""
+    lp = -0.5 * (x - mean) ** 2 - 0.5 * LOG_2PI
+    return jnp.sum(lp, axis=tuple(range(-event_dims, 0))) if event_dims else lp
+
+
+def tanh_normal_sample(key: jax.Array, mean: jax.Array, std: jax.Array) -> jax.Array:
+    """A reparameterised sample of ``tanh(N(mean, std))``."""
+    return jnp.tanh(gaussian_sample(key, Gaussian(mean, std)))
+
+
+def tanh_normal_mode(mean: jax.Array) -> jax.Array:
+    """The deterministic action for evaluation: ``tanh(mean)``.
+
+    Dreamer v1 estimates the mode of the tanh-Normal from 100 samples; the tanh of the Normal's
+    mode is the usual deterministic stand-in and needs no sampling.
+    """
+    return jnp.tanh(mean)
+
+
+# ----------------------------------------------------------------------------------------------
+# Gradient clipping.
+
+
+def global_norm(tree) -> jax.Array:
+    """The global L2 norm of a pytree, as ``sqrt(sum of vdot(x, x) over leaves)``.
+
+    Written out (rather than ``optax.global_norm``) because ``optax.clip_by_global_norm`` failed to
+    compile on the full Dreamer update with JAX 0.11.2 on the GPU (reference-facts section 7).
+    """
+    leaves = jax.tree_util.tree_leaves(tree)
+    if not leaves:
+        return jnp.zeros((), jnp.float32)
+    total = sum(jnp.vdot(x, x).real.astype(jnp.float32) for x in leaves)
+    return jnp.sqrt(total)
+
+
+def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
+    """Scale updates by ``min(1, max_norm / global_norm)``: ``optax.clip_by_global_norm``'s rule."""
+
+    def init_fn(params):
+        del params
+        return optax.EmptyState()
+
+    def update_fn(updates, state, params=None):
+        del params
+        norm = global_norm(updates)
+        scale = jnp.where(norm < max_norm, 1.0, max_norm / jnp.maximum(norm, 1e-30))
+        updates = jax.tree_util.tree_map(lambda g: (g * scale).astype(g.dtype), updates)
+        return updates, state
+
+    return optax.GradientTransformation(init_fn, update_fn)
+
+
+def make_optimizer(lr: float, clip: float, eps: float) -> optax.GradientTransformation:
+    """Dreamer's optimiser: global-norm clipping, then Adam."""
+    return optax.chain(clip_by_global_norm(clip), optax.adam(lr, eps=eps))

@@ -1,0 +1,257 @@
+"""The HiP-RSSM world model (paper section 3.2, figure 2), built on Dreamer v1's RSSM.
+
+State s_t = (h_t, z_t): a deterministic GRU path h_t and a Gaussian stochastic state z_t. The task
+input ``l`` (the latent task, the oracle task vector, or nothing) enters
+
+- the transition  p(s_t | s_{t-1}, a_{t-1}, l)   (:meth:`WorldModel.img_step`),
+- the posterior   q(s_t | s_{t-1}, a_{t-1}, o_t, l) (:meth:`WorldModel.obs_step`),
+- the observation decoder p(o_t | s_t, l) and the reward model p(r_t | s_t, l).
+
+The set encoder (:class:`hip_jax.task_inference.TaskInference`) is a submodule of the world model
+when ``task_source="inferred"``, so it is trained end to end through the ELBO (eq. 1, Appendix A).
+Observation encoder and decoder are ELU MLPs (proprioceptive inputs). Stochastic std is
+``softplus(x) + min_std``.
+
+Data convention (Dreamer v1): ``action[t]`` is the action taken just before ``obs[t]``; the
+posterior at row t is ``obs_step(s_{t-1}, action[t], obs[t], task[t])``; sequences start from the
+zero state. Arrays are batch-major ``[B, L, ...]`` at the boundary, time-major inside scans.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from hip_jax.config import AgentConfig
+from hip_jax.networks import (
+    MLP,
+    Gaussian,
+    ScalarHead,
+    concat_task,
+    gaussian_kl,
+    gaussian_sample,
+    unit_gaussian_log_prob,
+)
+from hip_jax.task_inference import Context, TaskInference
+
+
+@struct.dataclass
+class RSSMState:
+    """Mean and std of the stochastic state's distribution, its sample, and the GRU state."""
+
+    mean: jax.Array
+    std: jax.Array
+    stoch: jax.Array
+    deter: jax.Array
+
+    @property
+    def dist(self) -> Gaussian:
+        return Gaussian(self.mean, self.std)
+
+
+def features(state: RSSMState) -> jax.Array:
+    """The model state as the heads see it: ``concat(z_t, h_t)``."""
+    return jnp.concatenate([state.stoch, state.deter], -1)
+
+
+def zero_state(batch_shape: tuple[int, ...], cfg: AgentConfig) -> RSSMState:
+    """The initial state of a sequence (all zeros, std zero too as in Dreamer v1)."""
+    z = jnp.zeros(batch_shape + (cfg.stoch_size,), jnp.float32)
+    return RSSMState(z, z, z, jnp.zeros(batch_shape + (cfg.deter_size,), jnp.float32))
+
+
+def _gaussian(x: jax.Array, min_std: float) -> Gaussian:
+    mean, std = jnp.split(x, 2, -1)
+    return Gaussian(mean, jax.nn.softplus(std) + min_std)
+
+
+class WorldModel(nn.Module):
+    """Observation encoder, HiP-RSSM cell, observation decoder, reward model, set encoder.
+
+    ``obs_size`` is the observation size; the task input width follows from the inputs (it is
+    ``cfg.latent_task_size`` for ``inferred``, the env's task size for ``oracle``; ``none`` passes
+    no task and the kernels have no task rows).
+    """
+
+    cfg: AgentConfig
+    obs_size: int
+
+    def setup(self):
+        c = self.cfg
+        self.encoder = MLP(c.encoder_layers, c.encoder_units)
+        self.decoder = MLP(c.decoder_layers, c.decoder_units, self.obs_size)
+        self.reward_head = ScalarHead(c.reward_layers, c.units)
+        self.img_in = nn.Dense(c.hidden_size)
+        self.gru = nn.GRUCell(c.deter_size)
+        self.img_out = nn.Dense(c.hidden_size)
+        self.img_dist = nn.Dense(2 * c.stoch_size)
+        self.obs_out = nn.Dense(c.hidden_size)
+        self.obs_dist = nn.Dense(2 * c.stoch_size)
+        if c.task_source == "inferred":
+            self.task_inference = TaskInference(
+                c.latent_task_size, c.set_encoder_units, c.task_min_var, c.context_padding,
+                c.task_forgetting, c.task_prior_mean, c.task_prior_var)
+
+    def embed(self, obs: jax.Array) -> jax.Array:
+        return self.encoder(obs)
+
+    def img_step(self, prev: RSSMState, prev_action: jax.Array, task: jax.Array | None,
+                 key: jax.Array) -> RSSMState:
+        """Prior p(s_t | s_{t-1}, a_{t-1}, l): one imagined step."""
+        x = jnp.concatenate([prev.stoch, prev_action], -1)
+        x = nn.elu(self.img_in(concat_task(x, task)))
+        deter, _ = self.gru(prev.deter, x)
+        y = nn.elu(self.img_out(concat_task(deter, task)))
+        dist = _gaussian(self.img_dist(y), self.cfg.min_std)
+        return RSSMState(dist.mean, dist.std, gaussian_sample(key, dist), deter)
+
+    def obs_step(self, prev: RSSMState, prev_action: jax.Array, embed: jax.Array,
+                 task: jax.Array | None, key: jax.Array) -> tuple[RSSMState, RSSMState]:
+        """Posterior q(s_t | s_{t-1}, a_{t-1}, o_t, l) and the prior of the same step."""
+        prior_key, post_key = jax.random.split(key)
+        prior = self.img_step(prev, prev_action, task, prior_key)
+        x = jnp.concatenate([prior.deter, embed], -1)
+        y = nn.elu(self.obs_out(concat_task(x, task)))
+        dist = _gaussian(self.obs_dist(y), self.cfg.min_std)
+        post = RSSMState(dist.mean, dist.std, gaussian_sample(post_key, dist), prior.deter)
+        return post, prior
+
+    def decode(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
+        """Mean of p(o_t | s_t, l) (unit variance)."""
+        return self.decoder(concat_task(feat, task))
+
+    def reward(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
+        """Mean of p(r_t | s_t, l) (unit variance)."""
+        return self.reward_head(feat, task)
+
+    def infer_task(self, context: Context) -> tuple[jax.Array, jax.Array]:
+        """(mean, variance) of p(l | C); only for ``task_source="inferred"``."""
+        return self.task_inference(context)
+
+    def init_all(self, obs, action, task, context):
+        """Touch every submodule once (used by ``init``); shapes ``[B, ...]``."""
+        key = jax.random.PRNGKey(0)
+        state = zero_state(obs.shape[:1], self.cfg)
+        post, _ = self.obs_step(state, action, self.embed(obs), task, key)
+        feat = features(post)
+        out = (self.decode(feat, task), self.reward(feat, task))
+        if self.cfg.task_source == "inferred":
+            out = out + self.infer_task(context)
+        return out
+
+
+def observe(model: WorldModel, params, obs: jax.Array, action: jax.Array,
+            task: jax.Array | None, key: jax.Array,
+            start: RSSMState | None = None) -> tuple[RSSMState, RSSMState]:
+    """Filter a batch of sequences: posteriors and priors ``[B, L, ...]``.
+
+    Args:
+      obs: ``[B, L, O]``; action: ``[B, L, A]`` (``action[:, t]`` precedes ``obs[:, t]``).
+      task: ``[B, L, T]`` (the ``l`` in force at each step; constant over L for ``inferred``)
+        or ``None``.
+      start: the state before the first step (default: zeros).
+    """
+    b, length = obs.shape[:2]
+    embed = model.apply(params, obs, method=WorldModel.embed)
+    state = zero_state((b,), model.cfg) if start is None else start
+    keys = jax.random.split(key, length)
+    swap = lambda x: jnp.swapaxes(x, 0, 1)
+    xs = (swap(embed), swap(action), None if task is None else swap(task), keys)
+
+    def step(prev, x):
+        emb, act, tsk, k = x
+        post, prior = model.apply(params, prev, act, emb, tsk, k, method=WorldModel.obs_step)
+        return post, (post, prior)
+
+    _, (post, prior) = jax.lax.scan(step, state, xs)
+    return jax.tree_util.tree_map(swap, post), jax.tree_util.tree_map(swap, prior)
+
+
+class Imagined(NamedTuple):
+    """An imagined rollout, time-major ``[H, N, ...]``: the H states after the start, the actions
+    that led to them, and the task input used at each step (``None`` for ``none``)."""
+
+    states: RSSMState
+    actions: jax.Array
+    tasks: jax.Array | None
+
+
+PolicyFn = Callable[[jax.Array, jax.Array | None, jax.Array], jax.Array]
+
+
+def imagine(model: WorldModel, params, start: RSSMState, task: jax.Array | None,
+            policy: PolicyFn, key: jax.Array, horizon: int) -> Imagined:
+    """Roll the prior forward ``horizon`` steps from ``start`` ``[N, ...]`` with ``l`` fixed.
+
+    ``policy(feat, task, key) -> action`` (Dreamer v1 feeds it stop-gradient features; the
+    gradient reaches the actor through the actions and the dynamics).
+    """
+    keys = jax.random.split(key, horizon)
+
+    def step(carry, k):
+        state, tsk = carry
+        act_key, img_key = jax.random.split(k)
+        action = policy(jax.lax.stop_gradient(features(state)), tsk, act_key)
+        nxt = model.apply(params, state, action, tsk, img_key, method=WorldModel.img_step)
+        return (nxt, tsk), (nxt, action, tsk)
+
+    _, (states, actions, tasks) = jax.lax.scan(step, (start, task), keys)
+    return Imagined(states, actions, tasks)
+
+
+def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def balanced_kl(post: Gaussian, prior: Gaussian, mask: jax.Array, balance: float,
+                free_nats: float) -> tuple[jax.Array, jax.Array]:
+    """DreamerV2 KL balancing with free nats on each batch-mean term.
+
+    ``balance * max(free, E[KL(sg(q) || p)]) + (1 - balance) * max(free, E[KL(q || sg(p))])``:
+    the prior is pulled towards the posterior with weight ``balance`` (0.8), the posterior
+    towards the prior with ``1 - balance``. Returns ``(loss, E[KL(q || p)])``.
+    """
+    sg = lambda d: jax.tree_util.tree_map(jax.lax.stop_gradient, d)
+    value = masked_mean(gaussian_kl(post, prior), mask)
+    to_prior = masked_mean(gaussian_kl(sg(post), prior), mask)
+    to_post = masked_mean(gaussian_kl(post, sg(prior)), mask)
+    loss = (balance * jnp.maximum(to_prior, free_nats)
+            + (1.0 - balance) * jnp.maximum(to_post, free_nats))
+    return loss, value
+
+
+class ModelLossAux(NamedTuple):
+    post: RSSMState
+    metrics: dict
+
+
+def model_loss(model: WorldModel, params, obs: jax.Array, action: jax.Array,
+               reward: jax.Array, mask: jax.Array, task: jax.Array | None,
+               key: jax.Array) -> tuple[jax.Array, ModelLossAux]:
+    """Negative ELBO of eq. (1): observation and reward NLL plus the balanced KL.
+
+    Unit-variance Gaussian log-likelihoods summed over observation dimensions; means over the
+    valid rows (``mask`` ``[B, L]``). Total: ``obs_nll + reward_loss_scale * reward_nll +
+    kl_scale * kl_loss``.
+    """
+    cfg = model.cfg
+    post, prior = observe(model, params, obs, action, task, key)
+    feat = features(post)
+    obs_pred = model.apply(params, feat, task, method=WorldModel.decode)
+    reward_pred = model.apply(params, feat, task, method=WorldModel.reward)
+    obs_nll = -masked_mean(unit_gaussian_log_prob(obs, obs_pred), mask)
+    reward_nll = -masked_mean(unit_gaussian_log_prob(reward, reward_pred, 0), mask)
+    kl_loss, kl = balanced_kl(post.dist, prior.dist, mask, cfg.kl_balance, cfg.free_nats)
+    loss = obs_nll + cfg.reward_loss_scale * reward_nll + cfg.kl_scale * kl_loss
+    metrics = dict(
+        model_loss=loss, obs_loss=obs_nll, reward_loss=reward_nll, kl=kl, kl_loss=kl_loss,
+        reward_mse=masked_mean((reward_pred - reward) ** 2, mask),
+        prior_std=masked_mean(jnp.mean(prior.std, -1), mask),
+        post_std=masked_mean(jnp.mean(post.std, -1), mask),
+    )
+    return loss, ModelLossAux(post, metrics)

@@ -1,0 +1,104 @@
+"""``python -m hip_jax.run``: train one agent of one experiment, its seeds vmapped in one program.
+
+    python -m hip_jax.run --exp hopper_mass_intra --agent hip --seeds 3 --preset paper
+    python -m hip_jax.run --exp halfcheetah_target_velocity_inter agent.model_lr=3e-4 period=100
+    python -m hip_jax.run --list
+
+Overrides are ``key=value`` with ``section.field`` keys (``env.``, ``agent.``, ``train.``) or a bare
+field name when it is unique. A bad experiment, agent, preset, field or value is reported before
+anything compiles, with what is allowed, and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hip_jax import experiments
+
+
+def parser(prog: str = "python -m hip_jax.run") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--exp", default="halfcheetah_target_velocity_inter",
+                   help="experiment name (--list shows them)")
+    p.add_argument("--agent", default="hip", help=f"one of {list(experiments.AGENTS)}")
+    p.add_argument("--seeds", type=int, default=1, help="number of seeds, vmapped")
+    p.add_argument("--seed-offset", type=int, default=0, help="first seed id")
+    p.add_argument("--preset", default="paper", help=f"one of {list(experiments.PRESETS)}")
+    p.add_argument("--out", default=None, help="run folder (default runs/<exp>/<agent>-<preset>)")
+    p.add_argument("--devices", default="1",
+                   help="'all' or a number: place the seed axis on a mesh of that many devices")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--list", action="store_true", help="list the experiments and exit")
+    p.add_argument("overrides", nargs="*", help="key=value config overrides")
+    return p
+
+
+def print_list(out=sys.stdout) -> None:
+    reg = experiments.registry()
+    width = max(len(n) for n in reg)
+    for name, exp in reg.items():
+        print(f"{name:<{width}}  {exp.description}  [{exp.paper}]", file=out)
+
+
+def select_devices(spec: str):
+    import jax
+
+    devices = jax.devices()
+    if spec == "all":
+        return tuple(devices)
+    try:
+        n = int(spec)
+    except ValueError:
+        raise ValueError(f"--devices={spec!r} is invalid: allowed 'all' or a number "
+                         f"from 1 to {len(devices)}") from None
+    if not 1 <= n <= len(devices):
+        raise ValueError(f"--devices={n} is invalid: allowed 'all' or a number from 1 to "
+                         f"{len(devices)}")
+    return tuple(devices[:n])
+
+
+def fail(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    if args.list:
+        print_list()
+        return 0
+    try:
+        config = experiments.build(args.exp, args.agent, args.preset, args.overrides)
+        if args.seeds < 1:
+            raise ValueError(f"--seeds={args.seeds} is invalid: allowed an integer >= 1")
+        devices = select_devices(args.devices)
+        out = Path(args.out or Path("runs") / args.exp / f"{args.agent}-{args.preset}")
+        import hip_jax
+        from hip_jax.runner import Run
+
+        hip_jax.enable_compilation_cache()
+        run = Run(config, args.seeds, out, offset=args.seed_offset, devices=devices,
+                  progress=not args.no_progress)
+    except ValueError as err:
+        fail(str(err))
+    from hip_jax.runner import NonFiniteError
+
+    print(f"run folder: {out}  (exp={args.exp} agent={args.agent} seeds={args.seeds} "
+          f"preset={args.preset})", flush=True)
+    try:
+        result = run.execute()
+    except NonFiniteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 3
+    except ValueError as err:
+        fail(str(err))
+    print("final evaluation return per seed:",
+          ", ".join(f"{r:.1f}" for r in result["final_eval_return"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,250 @@
+"""The host side of a run: compile once, step the jitted trainer chunk by chunk, log, checkpoint.
+
+A run folder holds one agent of one experiment with its seeds vmapped in one program::
+
+    RUN_DIR/config.json                 the resolved config (and the seeds)
+    RUN_DIR/seed_<k>/metrics.jsonl      one JSON object per epoch
+    RUN_DIR/seed_<k>/tb/                TensorBoard events
+    RUN_DIR/checkpoints/<chunk>/        orbax checkpoints of the whole seed-batched TrainState
+    RUN_DIR/done.json                   written when the last chunk is finished
+
+Running again on an existing folder resumes from its last complete checkpoint (metrics written
+after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would). A
+non-finite loss or parameter stops the run with :class:`NonFiniteError` naming the quantity, the
+seed and the epoch. Seeds may be placed on a mesh over several devices (``devices``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from hip_jax.checkpoint import Checkpointer
+from hip_jax.config import Config
+from hip_jax.train import Trainer
+
+
+class NonFiniteError(RuntimeError):
+    """A loss, metric or parameter became NaN or infinite."""
+
+
+def seed_keys(seeds: int, offset: int = 0) -> jax.Array:
+    """Seed ``k`` always gets ``key(k)``: the same seed gives the same run, however many run."""
+    return jax.vmap(jax.random.key)(np.arange(offset, offset + seeds, dtype=np.uint32))
+
+
+def _mesh_sharding(devices, seeds: int):
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    devices = list(devices)
+    if seeds % len(devices):
+        raise ValueError(f"seeds={seeds} is invalid on {len(devices)} devices: allowed a "
+                         f"multiple of {len(devices)}")
+    return NamedSharding(Mesh(np.array(devices), ("seed",)), PartitionSpec("seed"))
+
+
+def first_nonfinite(epoch_metrics: dict, first_epoch: int) -> str | None:
+    """A message naming the first non-finite quantity (by epoch, then seed), or None."""
+    names = sorted(epoch_metrics)
+    values = {k: np.asarray(epoch_metrics[k]) for k in names}  # [S, K]
+    seeds, epochs = values[names[0]].shape[:2]
+    for e in range(epochs):
+        for s in range(seeds):
+            if "params_finite" in values and values["params_finite"][s, e] < 1:
+                return (f"non-finite parameter (world model, actor or critic) at epoch "
+                        f"{first_epoch + e + 1}, seed {s}")
+            for k in names:
+                if not np.isfinite(values[k][s, e]):
+                    return f"non-finite {k} at epoch {first_epoch + e + 1}, seed {s}"
+    return None
+
+
+@dataclasses.dataclass
+class Run:
+    """One agent of one experiment, ``seeds`` seeds vmapped (seed ids ``offset..``)."""
+
+    config: Config
+    seeds: int
+    run_dir: Path
+    offset: int = 0
+    devices: tuple = ()
+    progress: bool = True
+
+    def __post_init__(self):
+        self.run_dir = Path(self.run_dir)
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ValueError(f"seeds={self.seeds!r} is invalid: allowed an integer >= 1")
+        self.trainer = Trainer(self.config)  # validates the environment before compiling
+        self.sharding = (_mesh_sharding(self.devices, self.seeds)
+                         if len(self.devices) > 1 else None)
+
+    # ------------------------------------------------------------------------------ helpers
+    def _jit(self, fn):
+        if self.sharding is None:
+            return jax.jit(fn)
+        return jax.jit(fn, in_shardings=self.sharding, out_shardings=self.sharding)
+
+    def _seed_dirs(self):
+        return [self.run_dir / f"seed_{self.offset + s}" for s in range(self.seeds)]
+
+    def _write_config(self):
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        record = dict(config=self.config.to_dict(), seeds=self.seeds, offset=self.offset,
+                      jax=jax.__version__, device=jax.devices()[0].device_kind)
+        path = self.run_dir / "config.json"
+        if path.exists():
+            old = json.loads(path.read_text())
+            if old.get("config") != record["config"] or old.get("seeds") != self.seeds:
+                raise ValueError(f"run folder {self.run_dir} holds a different config or seed "
+                                 "count: choose another --out or delete it")
+        path.write_text(json.dumps(record, indent=2, sort_keys=True))
+
+    @staticmethod
+    def _truncate_metrics(path: Path, epochs: int):
+        if not path.exists():
+            return
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+        kept = []
+        for ln in lines:
+            try:
+                rec = json.loads(ln)
+            except json.JSONDecodeError:
+                break
+            if rec.get("epoch", 0) > epochs:
+                break
+            kept.append(ln)
+        path.write_text("".join(k + "\n" for k in kept))
+
+    # ------------------------------------------------------------------------------ the run
+    def execute(self) -> dict:
+        """Run (or resume) to the end; returns the final per-seed evaluation returns."""
+        cfg, trainer = self.config, self.trainer
+        self._write_config()
+        if (self.run_dir / "done.json").exists():
+            return json.loads((self.run_dir / "done.json").read_text())
+        keys = seed_keys(self.seeds, self.offset)
+        if self.sharding is not None:
+            keys = jax.device_put(keys, self.sharding)
+        init = self._jit(jax.vmap(trainer.init))
+        chunk = self._jit(jax.vmap(trainer.chunk))
+        ckpt = Checkpointer(self.run_dir / "checkpoints", max_to_keep=cfg.train.keep_checkpoints)
+        start = ckpt.latest_step() or 0
+        if start:
+            template = jax.eval_shape(init, keys)
+            if self.sharding is not None:
+                template = jax.tree_util.tree_map(
+                    lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding),
+                    template)
+            state, _ = ckpt.restore(start, like=template)
+        else:
+            state = init(keys)
+        seed_dirs = self._seed_dirs()
+        epochs_per_chunk = cfg.train.eval_every
+        for d in seed_dirs:
+            d.mkdir(parents=True, exist_ok=True)
+            self._truncate_metrics(d / "metrics.jsonl", start * epochs_per_chunk)
+        writers = _tensorboard(seed_dirs)
+        steps_per_chunk = (epochs_per_chunk * cfg.train.num_envs * trainer.episode_steps
+                           * cfg.env.action_repeat)
+        bar = _progress(self.progress, trainer.num_chunks * steps_per_chunk * self.seeds,
+                        start * steps_per_chunk * self.seeds, f"{cfg.name}")
+        final = None
+        try:
+            for c in range(start, trainer.num_chunks):
+                t0 = time.perf_counter()
+                state, metrics = chunk(state)
+                metrics = jax.device_get(metrics)
+                seconds = time.perf_counter() - t0
+                epochs = {k: np.asarray(v) for k, v in metrics["epochs"].items()}
+                evaluation = {k: np.asarray(v) for k, v in metrics["eval"].items()}
+                problem = first_nonfinite(epochs, c * epochs_per_chunk)
+                if problem:
+                    raise NonFiniteError(f"{cfg.name}: {problem}; run stopped (last good "
+                                         f"checkpoint: chunk {ckpt.latest_step()})")
+                self._log(c, epochs, evaluation, seed_dirs, writers, seconds)
+                final = evaluation["eval_return"]
+                if (c + 1) % cfg.train.checkpoint_every == 0 or c + 1 == trainer.num_chunks:
+                    ckpt.save(c + 1, state, metadata=dict(chunk=c + 1, epoch=int(
+                        (c + 1) * epochs_per_chunk), name=cfg.name))
+                if bar is not None:
+                    bar.update(steps_per_chunk * self.seeds)
+                    bar.set_postfix(eval=f"{np.mean(final):.1f}", chunk_s=f"{seconds:.1f}")
+            ckpt.wait()
+        finally:
+            ckpt.close()
+            if bar is not None:
+                bar.close()
+            for w in writers:
+                w.close()
+        if final is None:  # everything was done already: read back the last evaluation
+            final = [_last_eval(d / "metrics.jsonl") for d in seed_dirs]
+        result = dict(final_eval_return=[float(x) for x in np.asarray(final)],
+                      seeds=list(range(self.offset, self.offset + self.seeds)))
+        (self.run_dir / "done.json").write_text(json.dumps(result))
+        return result
+
+    def _log(self, c, epochs, evaluation, seed_dirs, writers, seconds):
+        k_epochs = self.config.train.eval_every
+        for s, d in enumerate(seed_dirs):
+            lines = []
+            for e in range(k_epochs):
+                epoch = c * k_epochs + e + 1
+                rec = {"epoch": epoch, "chunk": c + 1}
+                rec.update({k: _py(v[s, e]) for k, v in epochs.items()})
+                last = e == k_epochs - 1
+                rec["eval_return"] = _py(evaluation["eval_return"][s]) if last else None
+                rec["eval_return_std"] = (_py(evaluation["eval_return_std"][s])
+                                          if last else None)
+                if last:
+                    rec["chunk_seconds"] = seconds
+                lines.append(json.dumps(rec))
+                if writers:
+                    step = int(rec["env_steps"])
+                    for k, v in rec.items():
+                        if isinstance(v, float):
+                            writers[s].add_scalar(k, v, step)
+            with open(d / "metrics.jsonl", "a") as f:
+                f.write("".join(ln + "\n" for ln in lines))
+        for w in writers:
+            w.flush()
+
+
+def _py(x):
+    x = np.asarray(x)
+    return int(x) if np.issubdtype(x.dtype, np.integer) else float(x)
+
+
+def _last_eval(path: Path) -> float:
+    value = math.nan
+    if path.exists():
+        for ln in path.read_text().splitlines():
+            try:
+                rec = json.loads(ln)
+            except json.JSONDecodeError:
+                break
+            if rec.get("eval_return") is not None:
+                value = rec["eval_return"]
+    return value
+
+
+def _tensorboard(seed_dirs):
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:  # optional at run time
+        return []
+    return [SummaryWriter(str(d / "tb")) for d in seed_dirs]
+
+
+def _progress(enabled: bool, total: int, initial: int, desc: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="step", unit_scale=True,
+                dynamic_ncols=True, smoothing=0.3)

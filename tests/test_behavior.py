@@ -1,0 +1,125 @@
+"""Behaviour learning: lambda-returns, actor head, gradient isolation, fixed l, target critic."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hip_jax import behavior
+from hip_jax.agent import Agent
+from hip_jax.config import AgentConfig
+from hip_jax.networks import Actor
+from hip_jax.rssm import RSSMState
+
+O, A = 5, 2
+
+
+def test_lambda_returns_match_a_python_loop():
+    rng = np.random.default_rng(0)
+    h, n, lam = 9, 4, 0.9
+    reward, value = rng.normal(size=(h, n)), rng.normal(size=(h, n))
+    disc = rng.uniform(0.5, 1.0, size=(h, n))
+    boot = rng.normal(size=n)
+    ref = np.zeros((h, n))
+    nxt_ret, nxt_val = boot, boot
+    for t in reversed(range(h)):
+        ref[t] = reward[t] + disc[t] * ((1 - lam) * nxt_val + lam * nxt_ret)
+        nxt_ret, nxt_val = ref[t], value[t]
+    f = lambda x: jnp.asarray(x, jnp.float32)
+    out = behavior.lambda_returns(f(reward), f(value), f(disc), f(boot), lam)
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5)
+    # lambda = 1: discounted Monte-Carlo return; lambda = 0: one-step TD targets.
+    mc = behavior.lambda_returns(f(reward), f(value), f(disc), f(boot), 1.0)
+    np.testing.assert_allclose(mc[-1], reward[-1] + disc[-1] * boot, rtol=1e-5)
+    np.testing.assert_allclose(mc[0], reward[0] + disc[0] * mc[1], rtol=1e-5)
+    td = behavior.lambda_returns(f(reward), f(value), f(disc), f(boot), 0.0)
+    np.testing.assert_allclose(td[:-1], reward[:-1] + disc[:-1] * value[1:], rtol=1e-5,
+                               atol=1e-6)
+
+
+def test_actor_head_is_a_scaled_tanh_normal():
+    actor = Actor(A, layers=2, units=8, init_std=5.0, mean_scale=5.0, min_std=1e-4)
+    feat = jax.random.normal(jax.random.PRNGKey(0), (6, 4))
+    params = actor.init(jax.random.PRNGKey(1), feat, None)
+    mean, std = actor.apply(params, feat, None)
+    assert mean.shape == std.shape == (6, A)
+    assert np.all(np.abs(mean) < 5.0) and np.all(std > 1e-4)
+    # With the output layer zeroed: mean 0 and std = init_std + min_std exactly.
+    zeroed = jax.tree_util.tree_map(jnp.zeros_like, params["params"]["MLP_0"]["Dense_2"])
+    p = {"params": {"MLP_0": {**params["params"]["MLP_0"], "Dense_2": zeroed}}}
+    mean0, std0 = actor.apply(p, feat, None)
+    np.testing.assert_allclose(mean0, 0.0, atol=1e-7)
+    np.testing.assert_allclose(std0, 5.0 + 1e-4, rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def actor_setup():
+    cfg = AgentConfig.preset("tiny")
+    agent = Agent(cfg, O, A)
+    state = agent.init(jax.random.PRNGKey(0))
+    n = 12
+    ks = jax.random.split(jax.random.PRNGKey(1), 4)
+    s, d = cfg.stoch_size, cfg.deter_size
+    start = RSSMState(jax.random.normal(ks[0], (n, s)), jnp.ones((n, s)),
+                      jax.random.normal(ks[1], (n, s)), jnp.tanh(jax.random.normal(ks[2], (n, d))))
+    task = jax.random.normal(ks[3], (n, cfg.latent_task_size))
+
+    def loss(actor_p, wm_p, target_p, start, task):
+        return behavior.actor_loss(actor_p, wm_p, target_p, start, task, jax.random.PRNGKey(2),
+                                   cfg=cfg, model=agent.model, actor=agent.actor,
+                                   critic=agent.critic)
+
+    grad_fn = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2, 3, 4), has_aux=True))
+    out = grad_fn(state.actor_params, state.wm_params, state.target_params, start, task)
+    return cfg, agent, state, start, task, out
+
+
+def _abs_sum(tree):
+    return sum(float(jnp.abs(x).sum()) for x in jax.tree_util.tree_leaves(tree))
+
+
+def test_actor_loss_only_trains_the_actor(actor_setup):
+    _, _, state, _, _, ((_, _), grads) = actor_setup
+    g_actor, g_wm, g_target, g_start, g_task = grads
+    assert _abs_sum(g_actor) > 0
+    assert "task_inference" in state.wm_params["params"]  # set encoder is in the world model
+    assert _abs_sum(g_wm) == 0.0  # world model and set encoder untouched
+    assert _abs_sum(g_target) == 0.0
+    assert _abs_sum(g_start) == 0.0 and _abs_sum(g_task) == 0.0
+
+
+def test_l_is_fixed_over_the_horizon_and_weights_discount(actor_setup):
+    cfg, _, _, _, task, ((loss, aux), _) = actor_setup
+    h = cfg.horizon
+    assert aux.task.shape == (h - 1,) + task.shape
+    np.testing.assert_array_equal(aux.task, jnp.broadcast_to(task, aux.task.shape))
+    np.testing.assert_allclose(aux.weight[:, 0], cfg.discount ** np.arange(h - 1), rtol=1e-6)
+    np.testing.assert_allclose(loss, -np.mean(np.asarray(aux.weight * aux.returns)), rtol=1e-5)
+
+
+def test_value_loss_regresses_returns_and_only_trains_the_critic(actor_setup):
+    _, agent, state, _, _, ((_, aux), _) = actor_setup
+    fn = lambda p: behavior.value_loss(p, aux, critic=agent.critic)
+    loss, grads = jax.value_and_grad(fn)(state.critic_params)
+    value = agent.critic.apply(state.critic_params, aux.feat, aux.task)
+    ref = np.mean(np.asarray(aux.weight) * 0.5 * (np.asarray(value) - np.asarray(aux.returns)) ** 2)
+    np.testing.assert_allclose(loss, ref, rtol=1e-5)
+    assert _abs_sum(grads) > 0
+    # The targets carry no gradient into the actor's rollout.
+    g_aux = jax.grad(lambda a: behavior.value_loss(state.critic_params, a, critic=agent.critic))(
+        aux)
+    assert _abs_sum(g_aux.returns) == 0.0
+
+
+@pytest.mark.parametrize("mode", ["soft", "hard"])
+def test_target_update(mode):
+    cfg = dataclasses.replace(AgentConfig.preset("tiny"), target_update=mode, target_tau=0.05,
+                              target_period=3)
+    target, online = {"w": jnp.zeros(4)}, {"w": jnp.ones(4)}
+    out = [behavior.update_target(target, online, jnp.int32(c), cfg)["w"][0] for c in (1, 2, 3, 6)]
+    if mode == "soft":
+        np.testing.assert_allclose(out, 0.05, rtol=1e-6)
+    else:
+        np.testing.assert_array_equal(out, [0.0, 0.0, 1.0, 1.0])

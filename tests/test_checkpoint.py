@@ -1,0 +1,237 @@
+"""hip_jax.checkpoint: bit-exact round trips, pruning, and survival of a process killed mid-save."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hip_jax.checkpoint import Checkpointer
+
+
+@flax.struct.dataclass
+class Inner:
+    w: jax.Array
+    key: jax.Array  # typed key
+    n_updates: int = 0
+    tag: str = flax.struct.field(pytree_node=False, default="inner")
+
+
+@flax.struct.dataclass
+class State:
+    params: dict
+    inner: Inner
+    raw_key: jax.Array  # uint32 raw key
+    buffer: np.ndarray
+    extras: tuple
+
+
+def _make_state(seed: int) -> State:
+    rng = np.random.default_rng(seed)
+    f32 = rng.standard_normal((3, 4)).astype(np.float32)
+    f32[0, 0], f32[0, 1], f32[0, 2] = np.nan, -0.0, np.inf
+    return State(
+        params={
+            "f32": jnp.asarray(f32),
+            "bf16": jnp.asarray(rng.standard_normal(5), jnp.bfloat16),
+            "f16": jnp.asarray(rng.standard_normal((2, 2)), jnp.float16),
+            "i8": jnp.asarray(rng.integers(-128, 127, 7), jnp.int8),
+            "u32": jnp.asarray(rng.integers(0, 2**32, 3, dtype=np.uint64).astype(np.uint32)),
+            "flag": jnp.asarray([True, False, True]),
+            "empty": jnp.zeros((0, 3), jnp.float32),
+            "none": None,
+        },
+        inner=Inner(
+            w=jnp.asarray(rng.standard_normal((2, 3)), jnp.float32),
+            key=jax.random.split(jax.random.key(seed), 4),
+            n_updates=seed + 11,
+        ),
+        raw_key=jax.random.PRNGKey(seed + 1),
+        buffer=rng.standard_normal((4, 2)),  # float64 numpy
+        extras=(
+            np.float32(seed + 0.25),
+            seed + 0.5,
+            True,
+            np.arange(6, dtype=np.uint16).reshape(2, 3),
+            jax.random.key(seed, impl="rbg"),
+        ),
+    )
+
+
+def _bits(x):
+    if jnp.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
+        return ("key", str(jax.random.key_impl(x)), np.asarray(jax.random.key_data(x)).tobytes())
+    if isinstance(x, (bool, int, float)):
+        return (type(x), x)
+    a = np.asarray(x)
+    return (
+        type(x) if isinstance(x, (np.ndarray, np.generic)) else "jax",
+        a.dtype,
+        a.shape,
+        a.tobytes(),
+    )
+
+
+def _assert_bit_exact(a, b):
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    assert ta == tb
+    for x, y in zip(la, lb, strict=True):
+        assert _bits(x) == _bits(y)
+
+
+def test_round_trip_bit_exact_concrete_and_abstract_template(tmp_path):
+    state = _make_state(3)
+    with Checkpointer(tmp_path / "ck", max_to_keep=2) as ck:
+        assert ck.latest_step() is None
+        ck.save(7, state, {"epoch": 7, "env_steps": np.int64(1400), "ret": np.float32(1.5)})
+        ck.wait()
+        assert ck.latest_step() == 7
+        restored, meta = ck.restore(like=_make_state(0))  # same structure, other values
+        _assert_bit_exact(restored, state)
+        assert meta == {"epoch": 7, "env_steps": 1400, "ret": 1.5}
+        assert isinstance(restored.buffer, np.ndarray) and isinstance(restored.inner.w, jax.Array)
+        assert restored.inner.tag == "inner" and restored.inner.n_updates == 14
+        # The restored typed keys are usable and give the same draws as the originals.
+        assert np.array_equal(
+            jax.random.uniform(restored.inner.key[1]), jax.random.uniform(state.inner.key[1])
+        )
+        # Abstract template (ShapeDtypeStruct leaves, e.g. from jax.eval_shape): JAX leaves back.
+        abstract = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype) if isinstance(x, jax.Array) else x,
+            _make_state(0),
+        )
+        restored2, _ = ck.restore(7, like=abstract)
+        _assert_bit_exact(restored2, state)
+
+
+def test_pruning_keeps_last_n_and_template_mismatch_errors(tmp_path):
+    tree = {"a": jnp.arange(4.0), "k": jax.random.key(0)}
+    ck = Checkpointer(tmp_path / "ck", max_to_keep=2, async_save=False)
+    for step in range(5):
+        ck.save(step * 10, {"a": tree["a"] + step, "k": jax.random.fold_in(tree["k"], step)})
+    assert ck.all_steps() == [30, 40]
+    assert sorted(os.listdir(tmp_path / "ck")) == ["30", "40"]
+    got, meta = ck.restore(30, like=tree)
+    assert meta == {} and np.array_equal(got["a"], np.arange(4.0) + 3)
+    with pytest.raises(ValueError, match="step=20"):
+        ck.restore(20, like=tree)
+    with pytest.raises(ValueError, match=r"\['a'\].*float32\[5\]"):
+        ck.restore(like={"a": jnp.zeros(5), "k": tree["k"]})
+    with pytest.raises(ValueError, match="leaves"):
+        ck.restore(like={"a": tree["a"]})
+    with pytest.raises(ValueError, match="rbg"):
+        ck.restore(like={"a": tree["a"], "k": jax.random.key(0, impl="rbg")})
+    with pytest.raises(ValueError, match="steps increase"):
+        ck.save(40, tree)
+    with pytest.raises(ValueError, match="max_to_keep=0"):
+        Checkpointer(tmp_path / "other", max_to_keep=0)
+    with pytest.raises(ValueError, match="JSON"):
+        ck.save(50, tree, {"bad": object()})
+    with pytest.raises(ValueError, match="unsupported leaf of type str"):
+        ck.save(50, {"s": "text"})
+    ck.close()
+
+
+def test_latest_step_ignores_a_save_still_running(tmp_path):
+    big = {"x": jnp.asarray(np.random.default_rng(0).standard_normal(4_000_000, np.float32))}
+    ck = Checkpointer(tmp_path / "ck", max_to_keep=3, async_save=True)
+    ck.save(0, big)
+    ck.wait()
+    ck.save(1, {"x": big["x"] + 1})
+    latest_while_running = ck.latest_step()
+    still_running = "1" not in os.listdir(tmp_path / "ck")
+    ck.wait()
+    assert ck.latest_step() == 1
+    # orbax's own list already holds step 1 while it is written; ours must not.
+    if still_running:  # almost always: 16 MB are still being written
+        assert latest_while_running == 0
+    restored, _ = ck.restore(like=big)
+    assert np.array_equal(restored["x"], big["x"] + 1)
+    ck.close()
+
+
+_CHILD = textwrap.dedent(
+    """
+    import sys
+    import jax, jax.numpy as jnp, numpy as np
+    from hip_jax.checkpoint import Checkpointer
+
+    def make(step):
+        rng = np.random.default_rng(step)  # incompressible, so writing takes a while
+        return {"big": jnp.asarray(rng.standard_normal(3_000_000, dtype=np.float32)),
+                "np": rng.standard_normal(1_000_000), "key": jax.random.key(step)}
+
+    ck = Checkpointer(sys.argv[1], max_to_keep=2)
+    step = 0
+    while True:
+        ck.save(step, make(step), {"step": step})
+        ck.wait()
+        print(step, flush=True)
+        step += 1
+    """
+)
+
+
+def _expected(step):
+    rng = np.random.default_rng(step)
+    return {
+        "big": jnp.asarray(rng.standard_normal(3_000_000, dtype=np.float32)),
+        "np": rng.standard_normal(1_000_000),
+        "key": jax.random.key(step),
+    }
+
+
+def test_process_killed_mid_save_leaves_previous_checkpoint_restorable(tmp_path):
+    """SIGKILL a writer at random moments; retry until one kill lands inside a save (a temporary
+    step folder is left), then check that only complete steps are visible and restore exactly."""
+    rnd = random.Random(0)
+    mid_save_kills = 0
+    for trial in range(10):
+        directory = tmp_path / f"ck{trial}"
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _CHILD, str(directory)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        try:
+            completed = [int(proc.stdout.readline()) for _ in range(2)]  # steps 0, 1 done
+            time.sleep(rnd.uniform(0.0, 0.3))
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+        completed += [int(line) for line in proc.stdout.read().split()]
+        names = os.listdir(directory)
+        if not any("tmp" in n for n in names):
+            continue
+        mid_save_kills += 1
+        # A reader does not clean up; it only sees finalised steps.
+        reader = Checkpointer(directory, read_only=True)
+        latest = reader.latest_step()
+        assert latest is not None and latest >= completed[-1]
+        assert f"{latest + 1}" not in names  # the interrupted step is not a finished folder
+        template = _expected(0)
+        state, meta = reader.restore(like=template)
+        assert meta == {"step": latest}
+        _assert_bit_exact(state, _expected(latest))
+        # A writer reopening the directory removes the leftover and carries on.
+        writer = Checkpointer(directory, max_to_keep=2, async_save=False)
+        writer.save(latest + 1, _expected(latest + 1), {"step": latest + 1})
+        assert not any("tmp" in n for n in os.listdir(directory))
+        assert writer.latest_step() == latest + 1
+        state, meta = writer.restore(like=template)
+        assert meta == {"step": latest + 1}
+        _assert_bit_exact(state, _expected(latest + 1))
+        break
+    assert mid_save_kills >= 1, "no kill landed inside a save; the writer is too fast"

@@ -1,0 +1,133 @@
+"""hip_jax.plot on synthetic run folders: discovery, partial files, CSV, table, PNG, CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import matplotlib.colors
+import matplotlib.image
+import numpy as np
+import pytest
+
+from hip_jax import analysis, plot
+
+EPOCHS, STEPS_PER_EPOCH, EVAL_EVERY = 10, 1000, 2
+
+
+def _ret(agent: str, seed: int, epoch: int) -> float:
+    base = {"hip": 50.0, "dreamer": 20.0}[agent]
+    return base * (epoch + 1) + 7.0 * seed + (0.5 if agent == "hip" else -0.25)
+
+
+def _write_run(run_dir, agent, seeds, epochs, partial_last_line=()):
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        json.dump({"agent": agent}, f)
+    for seed in seeds:
+        d = os.path.join(run_dir, f"seed_{seed}")
+        os.makedirs(os.path.join(d, "tb"), exist_ok=True)
+        with open(os.path.join(d, "metrics.jsonl"), "w") as f:
+            for epoch in range(epochs[seed]):
+                evaluated = (epoch + 1) % EVAL_EVERY == 0
+                record = {
+                    "epoch": epoch,
+                    "env_steps": (epoch + 1) * STEPS_PER_EPOCH,
+                    "eval_return": _ret(agent, seed, epoch) if evaluated else None,
+                    "model_loss": 1.0 / (epoch + 1),
+                }
+                f.write(json.dumps(record) + "\n")
+            if seed in partial_last_line:  # a writer killed mid-line
+                f.write('{"epoch": 99, "env_steps": 99000, "eval_ret')
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sweep")
+    # hip: seed 2 stopped after 6 epochs and its file ends in a half-written line.
+    _write_run(root / "hip", "hip", [0, 1, 2], {0: 10, 1: 10, 2: 6}, partial_last_line=(2,))
+    _write_run(root / "dreamer", "dreamer", [0, 1], {0: 10, 1: 10})
+    return root
+
+
+def test_read_metrics_tolerates_partial_and_damaged_lines(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    path.write_text(
+        '{"epoch": 0, "env_steps": 10, "eval_return": 1.5}\n'
+        "not json\n"
+        '{"epoch": 1, "env_steps": 20, "eval_return": NaN}\n'
+        '{"epoch": 2, "eval_return": 3.0}\n'  # no env_steps: dropped
+        '{"epoch": 3, "env_steps": 40, "eval_return": 2.5}\n'
+        '{"epoch": 4, "env_st'
+    )
+    with pytest.warns(UserWarning, match="line 2"):
+        records = plot.read_metrics(path)
+    assert [r["epoch"] for r in records] == [0, 1, 3]
+
+
+def test_find_runs_and_eval_matrix(sweep):
+    runs = {r.agent: r for r in plot.find_runs(sweep)}
+    assert sorted(runs) == ["dreamer", "hip"]
+    assert sorted(runs["hip"].records) == [0, 1, 2]
+    assert len(runs["hip"].records[2]) == 6  # the partial line was skipped
+    steps, scores, seeds = plot.eval_matrix(runs["hip"])
+    assert seeds == [0, 1, 2]
+    assert steps.tolist() == [2000.0, 4000.0, 6000.0, 8000.0, 10000.0]
+    assert scores[0].tolist() == [_ret("hip", 0, e) for e in (1, 3, 5, 7, 9)]
+    assert np.isnan(scores[2, 3:]).all() and not np.isnan(scores[2, :3]).any()
+    # A single run folder is found as one agent named after the folder.
+    (single,) = plot.find_runs(sweep / "dreamer")
+    assert single.agent == "dreamer" and sorted(single.records) == [0, 1]
+
+
+def test_report_writes_csv_table_and_png(sweep, tmp_path):
+    out = tmp_path / "figs" / "curves.png"
+    paths = plot.make_report(sweep, out=out, reps=300, seed=0)
+    assert paths["curves"] == str(out)
+    assert paths["summary"] == str(tmp_path / "figs" / "summary.csv")
+
+    with open(paths["summary"], newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == plot.SUMMARY_COLUMNS
+    by_key = {(r["agent"], int(r["seed"])): r for r in rows}
+    assert sorted(by_key) == [("dreamer", 0), ("dreamer", 1), ("hip", 0), ("hip", 1), ("hip", 2)]
+    hip2 = by_key[("hip", 2)]
+    assert int(hip2["epochs"]) == 6 and int(hip2["env_steps"]) == 6000
+    assert int(hip2["final_eval_env_steps"]) == 6000 and int(hip2["n_evals"]) == 3
+    assert float(hip2["final_eval_return"]) == _ret("hip", 2, 5)
+    d1 = by_key[("dreamer", 1)]
+    assert float(d1["final_eval_return"]) == float(d1["best_eval_return"]) == _ret("dreamer", 1, 9)
+
+    table = open(paths["table"]).read()
+    rows_md = [line for line in table.splitlines() if line.startswith("| hip")]
+    assert len(rows_md) == 1
+    finals = [_ret("hip", 0, 9), _ret("hip", 1, 9), _ret("hip", 2, 5)]
+    assert f"| hip | 3 | 6000-10000 | {analysis.iqm(finals):.1f} [" in rows_md[0]
+    assert "| dreamer | 2 | 10000 |" in table
+
+    image = matplotlib.image.imread(paths["curves"])[..., :3]
+    assert image.shape[0] > 300 and image.shape[1] > 500
+    for color in ("C0", "C1"):  # both agents' lines are drawn
+        rgb = np.array(matplotlib.colors.to_rgb(color))
+        assert np.sum(np.all(np.abs(image - rgb) < 0.02, axis=-1)) > 100, color
+
+
+def test_cli(sweep, tmp_path):
+    out = tmp_path / "cli.png"
+    assert plot.main([str(sweep / "hip"), "--out", str(out), "--reps", "100"]) == 0
+    assert out.stat().st_size > 10_000 and (tmp_path / "final_table.md").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(SystemExit) as exc:
+        plot.main([str(empty)])
+    assert exc.value.code == 2
+    proc = subprocess.run(
+        [sys.executable, "-m", "hip_jax.plot", str(tmp_path / "missing")],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 2
+    assert "does not exist" in proc.stderr and "Traceback" not in proc.stderr
