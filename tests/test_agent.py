@@ -13,7 +13,9 @@ from hip_jax.agent import Agent
 from hip_jax.config import AgentConfig
 from hip_jax.networks import clip_by_global_norm, global_norm
 
-O, A, K = 5, 2, 3
+leaves = jax.tree_util.tree_leaves
+
+OBS, A, K = 5, 2, 3
 TINY = AgentConfig.preset("tiny")
 
 
@@ -63,9 +65,12 @@ def test_config_rejects_bad_presets_and_agent_sizes():
     with pytest.raises(ValueError, match="deter"):
         AgentConfig.preset("tiny", deter=3)
     with pytest.raises(ValueError, match="task_size=0.*oracle"):
-        Agent(tiny(task_source="oracle"), O, A, 0)
+        Agent(tiny(task_source="oracle"), OBS, A, 0)
     with pytest.raises(ValueError, match="obs_size=0"):
         Agent(TINY, 0, A, K)
+    agent = Agent(TINY, OBS + 1, A, K)
+    with pytest.raises(ValueError, match="batch.obs.*6"):
+        agent.world_model_loss(None, random_batch(jax.random.PRNGKey(0), 1, 2, 2), None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -75,7 +80,7 @@ def test_config_rejects_bad_presets_and_agent_sizes():
 @pytest.mark.parametrize("source,width", [("none", 0), ("inferred", TINY.latent_task_size),
                                           ("oracle", K)])
 def test_task_input_shapes(source, width):
-    agent = Agent(tiny(task_source=source), O, A, K)
+    agent = Agent(tiny(task_source=source), OBS, A, K)
     st = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
     s, d = TINY.stoch_size, TINY.deter_size
     wm = st.wm_params["params"]
@@ -88,7 +93,7 @@ def test_task_input_shapes(source, width):
     assert ("task_inference" in wm) == (source == "inferred")
     if source == "inferred":
         enc = wm["task_inference"]["set_encoder"]
-        assert enc["shared"]["kernel"].shape == (2 * O + A + 1, TINY.set_encoder_units)
+        assert enc["shared"]["kernel"].shape == (2 * OBS + A + 1, TINY.set_encoder_units)
         assert enc["mean_out"]["kernel"].shape == (TINY.set_encoder_units, width)
 
 
@@ -96,17 +101,17 @@ def random_batch(key, b=TINY.batch_size, length=TINY.seq_len, n=TINY.context_siz
     ks = jax.random.split(key, 8)
     nrm = jax.random.normal
     return replay.Batch(
-        obs=nrm(ks[0], (b, length, O)), action=jnp.tanh(nrm(ks[1], (b, length, A))),
+        obs=nrm(ks[0], (b, length, OBS)), action=jnp.tanh(nrm(ks[1], (b, length, A))),
         reward=nrm(ks[2], (b, length)), terminal=jnp.zeros((b, length)),
         task=jnp.broadcast_to(nrm(ks[3], (b, 1, K)), (b, length, K)),
-        mask=jnp.ones((b, length)), ctx_obs=nrm(ks[4], (b, n, O)),
+        mask=jnp.ones((b, length)), ctx_obs=nrm(ks[4], (b, n, OBS)),
         ctx_action=jnp.tanh(nrm(ks[5], (b, n, A))), ctx_reward=nrm(ks[6], (b, n)),
-        ctx_next_obs=nrm(ks[7], (b, n, O)), ctx_mask=jnp.ones((b, n)).at[0, :3].set(0.0))
+        ctx_next_obs=nrm(ks[7], (b, n, OBS)), ctx_mask=jnp.ones((b, n)).at[0, :3].set(0.0))
 
 
 @pytest.mark.parametrize("source", ["none", "oracle", "inferred"])
 def test_which_inputs_the_world_model_consumes(source):
-    agent = Agent(tiny(task_source=source), O, A, K)
+    agent = Agent(tiny(task_source=source), OBS, A, K)
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(jax.random.PRNGKey(1), b=2, length=4)
     key = jax.random.PRNGKey(2)
@@ -132,7 +137,7 @@ def test_which_inputs_the_world_model_consumes(source):
 
 @pytest.fixture(scope="module")
 def vmapped_update():
-    agent = Agent(TINY, O, A, K)
+    agent = Agent(TINY, OBS, A, K)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     states = jax.vmap(agent.init)(keys)
     batches = jax.vmap(random_batch)(keys)
@@ -149,7 +154,7 @@ def test_update_is_vmappable_over_seeds(vmapped_update):
     assert not np.allclose(metrics["model_loss"][0], metrics["model_loss"][1])
     np.testing.assert_array_equal(new.step, [1, 1])
     diff = lambda a, b: max(float(jnp.abs(x - y).max()) for x, y in
-                            zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+                            zip(leaves(a), leaves(b), strict=True))
     for name in ("wm_params", "actor_params", "critic_params", "target_params"):
         assert diff(getattr(states, name), getattr(new, name)) > 0, name
     # Soft target update: target = tau * new critic + (1 - tau) * old target.
@@ -163,12 +168,12 @@ def test_update_is_vmappable_over_seeds(vmapped_update):
 
 
 def test_model_step_leaves_actor_and_critic_unchanged():
-    agent = Agent(tiny(task_source="inferred"), O, A, K)
+    agent = Agent(tiny(task_source="inferred"), OBS, A, K)
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(jax.random.PRNGKey(1), b=2, length=4)
     new, (post, task), _ = jax.jit(agent.model_step)(state, batch, jax.random.PRNGKey(2))
     same = lambda a, b: all(np.array_equal(x, y) for x, y in
-                            zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+                            zip(leaves(a), leaves(b), strict=True))
     for name in ("actor_params", "critic_params", "target_params", "actor_opt", "critic_opt"):
         assert same(getattr(state, name), getattr(new, name)), name
     assert not same(state.wm_params, new.wm_params)
@@ -190,7 +195,7 @@ def test_global_norm_clipping_equals_optax():
 
     for max_norm in (norm / 3, norm * 2):
         ours, ref = both(tree, max_norm)
-        for x, y in zip(jax.tree_util.tree_leaves(ours), jax.tree_util.tree_leaves(ref)):
+        for x, y in zip(leaves(ours), leaves(ref), strict=True):
             np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
     assert abs(float(global_norm(both(tree, norm / 3)[0])) - norm / 3) < 1e-4 * norm
 
@@ -200,12 +205,12 @@ def test_global_norm_clipping_equals_optax():
 
 
 def test_fifo_and_reset():
-    agent = Agent(tiny(context_size=3), O, A, K)
+    agent = Agent(tiny(context_size=3), OBS, A, K)
     ps = agent.init_policy_state(2)
-    assert ps.context.obs.shape == (2, 3, O) and float(ps.context.mask.sum()) == 0
+    assert ps.context.obs.shape == (2, 3, OBS) and float(ps.context.mask.sum()) == 0
     for t in range(1, 5):
-        ps = agent.observe_transition(ps, jnp.full((2, O), t - 1.0), jnp.full((2, A), t * 1.0),
-                                      jnp.full((2,), 10.0 * t), jnp.full((2, O), t * 1.0))
+        ps = agent.observe_transition(ps, jnp.full((2, OBS), t - 1.0), jnp.full((2, A), t * 1.0),
+                                      jnp.full((2,), 10.0 * t), jnp.full((2, OBS), t * 1.0))
         if t == 1:
             np.testing.assert_array_equal(ps.context.mask, [[0, 0, 1], [0, 0, 1]])
     np.testing.assert_array_equal(ps.context.next_obs[0, :, 0], [2, 3, 4])  # oldest first
@@ -220,10 +225,10 @@ def test_fifo_and_reset():
 
 @pytest.mark.parametrize("source", ["inferred", "oracle", "none"])
 def test_act(source):
-    agent = Agent(tiny(task_source=source), O, A, K)
+    agent = Agent(tiny(task_source=source), OBS, A, K)
     state = agent.init(jax.random.PRNGKey(0))
     ps = agent.init_policy_state(3)
-    obs = jax.random.normal(jax.random.PRNGKey(1), (3, O))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (3, OBS))
     for t in range(3):
         ps = agent.observe_transition(ps, obs * t, jnp.full((3, A), 0.5), jnp.ones(3), obs)
     task = jax.random.normal(jax.random.PRNGKey(2), (3, K))

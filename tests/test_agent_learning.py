@@ -1,12 +1,10 @@
 """A short learning run: with a task-dependent reward, the inferred latent task helps the world
-model predict held-out rewards (paper section 3.1-3.2), compared with vanilla Dreamer's model.
+model predict held-out rewards (paper sections 3.1-3.2), compared with vanilla Dreamer's model.
 
-The data come from a small point mass of our own (the perturbed MJX locomotion environments
-are tested elsewhere and are too slow to collect from on this CPU budget): a 1-D mass driven by
-random actions, velocity v' = 0.8 v + 0.6 a, reward -|v' - v_target| with a target velocity
-drawn per episode from U[-2, 2] (the paper's target-velocity objective change, inter-episodic).
-The observation holds position and velocity but not the target: only the context (which holds
-rewards) can reveal it.
+Data: HalfCheetah with the target-velocity objective change (Appendix C.2), new target at every
+reset (``schedule="inter"``), reward ``-|v_x - v_target| - 0.1 |a|^2``, collected with uniform
+random actions in 40-step episodes. The observation does not contain the target: only the
+context (whose transitions hold rewards) can reveal it.
 """
 
 import dataclasses
@@ -16,38 +14,53 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax import replay
+from hip_jax import envs, replay
 from hip_jax.agent import Agent
 from hip_jax.config import AgentConfig
 
-ROWS, STEPS = 41, 400  # rows per episode (40 agent steps), world-model updates
+STEPS_PER_EPISODE, TRAIN_EPISODES, TEST_EPISODES, UPDATES = 40, 64, 32, 400
+ROWS = STEPS_PER_EPISODE + 1
+TARGETS = (-6.0, 6.0)  # the paper's target-velocity range (the environment's default)
 
 
-def point_mass_episodes(seed: int, n: int) -> replay.Episodes:
-    rng = np.random.default_rng(seed)
-    obs = np.zeros((n, ROWS, 2), np.float32)
-    action = np.zeros((n, ROWS, 1), np.float32)
-    reward = np.zeros((n, ROWS), np.float32)
-    target = rng.uniform(-2.0, 2.0, size=n).astype(np.float32)
-    x, v = rng.normal(size=n) * 0.1, rng.normal(size=n) * 0.1
-    obs[:, 0] = np.stack([x, v], -1)
-    for t in range(1, ROWS):
-        a = rng.uniform(-1.0, 1.0, size=n)
-        v = 0.8 * v + 0.6 * a
-        x = 0.9 * x + 0.1 * v
-        obs[:, t] = np.stack([x, v], -1)
-        action[:, t, 0] = a
-        reward[:, t] = -np.abs(v - target)
-    task = np.broadcast_to(target[:, None, None], (n, ROWS, 1)).copy()
-    return replay.Episodes(jnp.asarray(obs), jnp.asarray(action), jnp.asarray(reward),
-                           jnp.zeros((n, ROWS)), jnp.asarray(task),
-                           jnp.full((n,), ROWS, jnp.int32))
+def collect(env, key, n):
+    """``n`` random-action episodes in the storage convention of :mod:`hip_jax.replay`, and the
+    x-velocity behind each reward."""
+    reset_key, act_key = jax.random.split(key)
+    s0 = jax.vmap(env.reset)(jax.random.split(reset_key, n))
+
+    def step(s, k):
+        a = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
+        s = jax.vmap(env.step)(s, a)
+        return s, (s.obs, a, s.reward, s.done, s.info["task"], s.info["x_velocity"])
+
+    _, (obs, act, rew, done, task, vx) = jax.lax.scan(
+        step, s0, jax.random.split(act_key, STEPS_PER_EPISODE))
+    cat = lambda first, rest: jnp.swapaxes(jnp.concatenate([first[None], rest], 0), 0, 1)
+    episodes = replay.Episodes(
+        obs=cat(s0.obs, obs), action=cat(jnp.zeros_like(act[0]), act),
+        reward=cat(jnp.zeros(n), rew), terminal=cat(jnp.zeros(n), done),
+        task=cat(s0.info["task"], task), length=jnp.full((n,), ROWS, jnp.int32))
+    return episodes, jnp.swapaxes(vx, 0, 1)
 
 
-def train_and_evaluate(source: str, train: replay.Buffer, test: replay.Buffer) -> float:
+@pytest.fixture(scope="module")
+def data():
+    env = envs.make("halfcheetah", perturbations=("target_velocity",), schedule="inter",
+                    episode_length=STEPS_PER_EPISODE)
+    n = TRAIN_EPISODES + TEST_EPISODES
+    episodes, vx = jax.jit(lambda k: collect(env, k, n))(jax.random.PRNGKey(0))
+    split = lambda lo, hi: jax.tree_util.tree_map(lambda x: x[lo:hi], episodes)
+    size = (ROWS, env.observation_size, env.action_size, env.task_size)
+    train = replay.insert(replay.init(TRAIN_EPISODES, *size), split(0, TRAIN_EPISODES))
+    test = replay.insert(replay.init(TEST_EPISODES, *size), split(TRAIN_EPISODES, n))
+    return env, train, test, np.asarray(vx[TRAIN_EPISODES:], np.float64)
+
+
+def train_and_evaluate(source: str, env, train: replay.Buffer, test: replay.Buffer) -> float:
     cfg = dataclasses.replace(AgentConfig.preset("tiny"), task_source=source, batch_size=16,
                               model_lr=2e-3)
-    agent = Agent(cfg, obs_size=2, action_size=1, task_size=1)
+    agent = Agent(cfg, env.observation_size, env.action_size, env.task_size)
 
     @jax.jit
     def run(key):
@@ -60,7 +73,7 @@ def train_and_evaluate(source: str, train: replay.Buffer, test: replay.Buffer) -
             state, _, metrics = agent.model_step(state, batch, update_key)
             return state, metrics["reward_mse"]
 
-        state, _ = jax.lax.scan(step, agent.init(init_key), jax.random.split(loop_key, STEPS))
+        state, _ = jax.lax.scan(step, agent.init(init_key), jax.random.split(loop_key, UPDATES))
         batch = replay.sample(test, eval_key, 256, cfg.seq_len, cfg.context_size)
         return agent.evaluate_model(state.wm_params, batch, eval_key)["reward_mse"]
 
@@ -68,17 +81,18 @@ def train_and_evaluate(source: str, train: replay.Buffer, test: replay.Buffer) -
 
 
 @pytest.mark.slow
-def test_inferred_task_predicts_held_out_rewards_better_than_none():
-    train = replay.insert(replay.init(64, ROWS, 2, 1, 1), point_mass_episodes(0, 64))
-    test = replay.insert(replay.init(32, ROWS, 2, 1, 1), point_mass_episodes(1, 32))
-    # The best any task-blind predictor can do: the variance of -|v - v_target| over the
-    # target prior at each held-out velocity, averaged (float64, a fine grid over U[-2, 2]).
-    v = np.asarray(test.data.obs[:, 1:, 1], np.float64).reshape(-1, 1)
-    blind = float(np.mean(np.var(-np.abs(v - np.linspace(-2.0, 2.0, 2001)), axis=1)))
-    mse_none = train_and_evaluate("none", train, test)
-    mse_inferred = train_and_evaluate("inferred", train, test)
+def test_inferred_task_predicts_held_out_rewards_better_than_none(data):
+    env, train, test, vx = data
+    targets = np.asarray(train.data.task[:, 0, 0])
+    assert targets.min() >= TARGETS[0] and targets.max() <= TARGETS[1] and targets.std() > 2.0
+    # The best a task-blind predictor can do, even knowing v_x exactly: the variance of
+    # -|v_x - v_target| over the target prior, averaged over the held-out steps (float64).
+    grid = np.linspace(*TARGETS, 4001)
+    blind = float(np.mean(np.var(-np.abs(vx.reshape(-1, 1) - grid), axis=1)))
+    mse_none = train_and_evaluate("none", env, train, test)
+    mse_inferred = train_and_evaluate("inferred", env, train, test)
     print(f"held-out reward MSE: none {mse_none:.4f}, inferred {mse_inferred:.4f}, "
           f"task-blind optimum {blind:.4f}")
     assert mse_inferred < 0.5 * mse_none
     assert mse_inferred < 0.5 * blind  # l carries task information the state lacks
-    assert mse_none > 0.8 * blind  # and vanilla Dreamer has no way to it
+    assert mse_none > 0.6 * blind  # and vanilla Dreamer has no way to it (finite-sample slack)

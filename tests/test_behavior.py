@@ -13,7 +13,7 @@ from hip_jax.config import AgentConfig
 from hip_jax.networks import Actor
 from hip_jax.rssm import RSSMState
 
-O, A = 5, 2
+OBS, A = 5, 2
 
 
 def test_lambda_returns_match_a_python_loop():
@@ -57,7 +57,7 @@ def test_actor_head_is_a_scaled_tanh_normal():
 @pytest.fixture(scope="module")
 def actor_setup():
     cfg = AgentConfig.preset("tiny")
-    agent = Agent(cfg, O, A)
+    agent = Agent(cfg, OBS, A)
     state = agent.init(jax.random.PRNGKey(0))
     n = 12
     ks = jax.random.split(jax.random.PRNGKey(1), 4)

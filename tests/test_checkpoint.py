@@ -143,21 +143,29 @@ def test_pruning_keeps_last_n_and_template_mismatch_errors(tmp_path):
     ck.close()
 
 
-def test_latest_step_ignores_a_save_still_running(tmp_path):
-    big = {"x": jnp.asarray(np.random.default_rng(0).standard_normal(4_000_000, np.float32))}
+def test_async_save_is_isolated_from_later_changes_and_latest_step_waits_for_it(tmp_path):
+    rng = np.random.default_rng(0)
+    x0 = rng.standard_normal(4_000_000, np.float32)
+    buf0 = rng.standard_normal(2_000_000)
     ck = Checkpointer(tmp_path / "ck", max_to_keep=3, async_save=True)
-    ck.save(0, big)
+    ck.save(0, {"x": jnp.asarray(x0), "buf": buf0.copy()})
     ck.wait()
-    ck.save(1, {"x": big["x"] + 1})
+    state = {"x": jnp.asarray(x0 + 1), "buf": buf0 + 1}
+    ck.save(1, state)
     latest_while_running = ck.latest_step()
     still_running = "1" not in os.listdir(tmp_path / "ck")
+    # The trainer goes on at once: it donates its device arrays and mutates host buffers.
+    donate = jax.jit(lambda a: a * 0.0 - 5.0, donate_argnums=0)
+    after = donate(state["x"])
+    state["buf"][:] = -5.0
     ck.wait()
     assert ck.latest_step() == 1
     # orbax's own list already holds step 1 while it is written; ours must not.
     if still_running:  # almost always: 16 MB are still being written
         assert latest_while_running == 0
-    restored, _ = ck.restore(like=big)
-    assert np.array_equal(restored["x"], big["x"] + 1)
+    restored, _ = ck.restore(like={"x": after, "buf": state["buf"]})
+    assert np.array_equal(np.asarray(restored["x"]), x0 + 1)
+    assert np.array_equal(restored["buf"], buf0 + 1)
     ck.close()
 
 

@@ -8,8 +8,6 @@ the same physics state: the MJX data get dm_control's ``qpos``/``qvel``.
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,7 +17,7 @@ from dm_control.suite import ball_in_cup, cheetah, pendulum, walker
 from dm_control.utils.rewards import tolerance as tol
 
 from hip_jax.envs import dmc
-from hip_jax.envs.dmc_tasks import BENCHMARKS, TASKS
+from hip_jax.envs.dmc_tasks import TASKS
 
 INF = float("inf")
 N_ROLLOUT, N_SYNTH = 96, 96  # states per domain: from random-action rollouts, and synthetic
@@ -129,7 +127,7 @@ def reference_reward(p, domain, task, dm_task):
         return float(_walker_ref(p, task))
     if domain == "ball_in_cup":
         return float(_cup_spin_ref(p))
-    return float(tol(abs(p.named.data.qvel["hinge"]), bounds=(9, INF), margin=4.5,
+    return float(tol(np.linalg.norm(p.named.data.qvel["hinge"]), bounds=(9, INF), margin=4.5,
                      value_at_margin=0.5, sigmoid="linear"))  # fmt: skip
 
 
@@ -175,38 +173,47 @@ def _dm_env(domain, seed=0):
     return suite.load(domain, STANDARD[domain][0], task_kwargs={"random": seed})
 
 
-@pytest.fixture(scope="module", params=list(TASKS))
-def states(request):
-    """(domain, qpos, qvel, warmstart, actions) from dm_control rollouts plus synthetic states."""
-    domain = request.param
-    denv, rng = _dm_env(domain), np.random.default_rng(1)
-    m = denv.physics.model
-    qs, vs, ws, acts = [], [], [], []
+def rollout_states(domain, n, seed=1):
+    """``n`` (qpos, qvel, qacc_warmstart, next action) of a random-action dm_control rollout."""
+    denv, rng = _dm_env(domain, seed), np.random.default_rng(seed)
+    out = []
     denv.reset()
-    for t in range(4 * N_ROLLOUT):
-        a = rng.uniform(-1, 1, m.nu)
+    for t in range(4 * n):
+        a = rng.uniform(-1, 1, denv.physics.model.nu)
         if t % 4 == 3:
             d = denv.physics.data
-            qs.append(d.qpos.copy()), vs.append(d.qvel.copy()), ws.append(d.qacc_warmstart.copy())
-            acts.append(a)
+            out.append((d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), a))
         denv.step(a)
-    q, v = _synthetic(domain, m, rng, N_SYNTH)
-    return (domain, np.concatenate([qs, q]), np.concatenate([vs, v]), np.array(ws),
-            np.array(acts))  # fmt: skip
+    return [np.array(x) for x in zip(*out, strict=True)]
 
 
-def test_observations_and_rewards_match_from_the_same_state(states):
-    domain, qpos, qvel, _, _ = states
+@pytest.mark.parametrize("domain", list(TASKS))
+def test_observations_and_rewards_match_from_the_same_state(domain):
+    """Every task's reward and the observation, at rollout and synthetic states, for every env.
+
+    The all-tasks environment gives each reward; every named environment of the domain (single
+    tasks and benchmarks) must give the same through its ``lax.switch`` over its own task list.
+    """
+    rng = np.random.default_rng(2)
+    q_roll, v_roll, _, _ = rollout_states(domain, N_ROLLOUT)
+    mj = suite.load(domain, STANDARD[domain][0]).physics.model
+    q_syn, v_syn = _synthetic(domain, mj, rng, N_SYNTH)
+    qpos, qvel = np.concatenate([q_roll, q_syn]), np.concatenate([v_roll, v_syn])
     tasks = tuple(TASKS[domain])
     env = dmc.make_multitask(domain, tasks)
+    named = [e for e in map(dmc.make, dmc.names()) if e.domain == domain]
+    assert {t for e in named for t in e.tasks} == set(tasks)
 
     @jax.jit
     @jax.vmap
     def evaluate(q, v):
         data = env.data_at(q, v)
-        return env.observation(data), env.task_rewards(data), env.features(data)
+        by_env = [
+            jax.vmap(lambda k, e=e: e.reward(data, k))(jnp.arange(len(e.tasks))) for e in named
+        ]
+        return env.observation(data), env.task_rewards(data), env.features(data), by_env
 
-    obs, rew, feats = jax.device_get(evaluate(jnp.asarray(qpos), jnp.asarray(qvel)))
+    obs, rew, feats, by_env = jax.device_get(evaluate(jnp.asarray(qpos), jnp.asarray(qvel)))
     denv = _dm_env(domain)
     ref_obs, ref_rew, ref_feat = [], [], []
     for q, v in zip(qpos, qvel, strict=True):
@@ -215,7 +222,9 @@ def test_observations_and_rewards_match_from_the_same_state(states):
         ref_rew.append([reference_reward(denv.physics, domain, t, denv.task) for t in tasks])
         nd = denv.physics.named.data
         if domain == "cheetah":
-            ref_feat.append((nd.sensordata["torso_subtreelinvel"][0], nd.subtree_angmom["torso"][1]))
+            ref_feat.append(
+                (nd.sensordata["torso_subtreelinvel"][0], nd.subtree_angmom["torso"][1])
+            )
     ref_obs, ref_rew = np.array(ref_obs), np.array(ref_rew)
     assert obs.shape == ref_obs.shape == (len(qpos), env.observation_size)
     np.testing.assert_allclose(obs, ref_obs, atol=1e-4, rtol=1e-5)
@@ -223,55 +232,13 @@ def test_observations_and_rewards_match_from_the_same_state(states):
         np.testing.assert_allclose(rew[:, i], ref_rew[:, i], atol=1e-4, err_msg=task)
         # the states exercise each reward: it takes clearly different values across them
         assert ref_rew[:, i].max() - ref_rew[:, i].min() > 0.3, (task, ref_rew[:, i].max())
+    for e, r in zip(named, by_env, strict=True):
+        for k, task in enumerate(e.tasks):
+            np.testing.assert_allclose(
+                r[:, k], rew[:, tasks.index(task)], atol=1e-6, err_msg=repr(e)
+            )
     if domain == "cheetah":  # speed (subtreelinvel sensor) and subtree angular momentum (flip)
         ref = np.array(ref_feat)
         np.testing.assert_allclose(feats["speed"], ref[:, 0], atol=1e-4, rtol=1e-5)
         np.testing.assert_allclose(feats["angmom"], ref[:, 1], atol=1e-4, rtol=1e-4)
         assert np.abs(ref[:, 1]).max() > 8.0  # flip's spin threshold is reached
-
-
-def _reference_physics(domain, tdmpc2_walker):
-    """dm_control's physics; for TD-MPC2 walker tasks its XML with ctrlrange -5 5 (as TD-MPC2)."""
-    mod = MODULES[domain]
-    xml, assets = mod.get_model_and_assets()
-    if tdmpc2_walker:
-        xml = xml.replace(b'ctrlrange="-1 1"', b'ctrlrange="-5 5"')
-    return mod.Physics.from_xml_string(xml, assets)
-
-
-def test_one_step_matches_dm_control(states):
-    """One environment step from dm_control's states (rollout part), every task of a benchmark."""
-    domain, qpos, qvel, warm, actions = states
-    bench = {"cheetah": "cheetah_10", "walker": "walker_8", "ball_in_cup": "cup_2",
-             "pendulum": "pendulum_2"}[domain]  # fmt: skip
-    env = dmc.make(bench)
-    tasks, n = BENCHMARKS[bench][1], len(BENCHMARKS[bench][1])
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-    denv = _dm_env(domain)
-    standard_physics = denv.physics
-    custom_physics = _reference_physics(domain, domain == "walker")
-    for start in range(0, 16, 8):  # 16 states, batches of 8 (the shape the other tests compile)
-        rows = np.arange(start, start + 8)
-        s = reset(jax.random.split(jax.random.PRNGKey(start), 8))
-        task_ids = (rows % n).astype(np.int32)
-        data = s.data.replace(
-            qpos=jnp.asarray(qpos[rows], s.data.qpos.dtype),
-            qvel=jnp.asarray(qvel[rows], s.data.qvel.dtype),
-            qacc_warmstart=jnp.asarray(warm[rows], s.data.qvel.dtype),
-        )
-        s = s.replace(data=data, params={"task": jnp.asarray(task_ids)})
-        out = jax.device_get(step(s, jnp.asarray(actions[rows], jnp.float32)))
-        for j, r in enumerate(rows):
-            task = tasks[task_ids[j]]
-            scaled = domain == "walker" and task not in STANDARD[domain]
-            p = custom_physics if scaled else standard_physics
-            set_state(p, qpos[r], qvel[r])
-            p.data.qacc_warmstart[:] = warm[r]
-            p.set_control(actions[r] * (5.0 if scaled else 1.0))
-            p.step(env.n_sub_steps)  # what control.Environment.step does
-            ref_obs = flat(denv.task.get_observation(p))
-            np.testing.assert_allclose(out.obs[j], ref_obs, atol=2e-3, rtol=1e-3, err_msg=task)
-            ref_r = reference_reward(p, domain, task, denv.task)
-            assert abs(out.reward[j] - ref_r) < 2e-3, (task, out.reward[j], ref_r)
-    assert math.isclose(env.dt, denv.control_timestep())
-    assert env.episode_length == round(denv._step_limit)

@@ -7,7 +7,7 @@ import pytest
 
 from hip_jax import replay
 
-R, O, A, K = 24, 3, 2, 2  # rows per episode (T + 1), obs, action, task sizes
+R, OBS, A, K = 24, 3, 2, 2  # rows per episode (T + 1), obs, action, task sizes
 B, L, N = 512, 6, 4
 
 
@@ -31,7 +31,7 @@ def make_episodes(ids, lengths):
 
 @pytest.fixture(scope="module")
 def filled():
-    buf = replay.init(4, R, O, A, K)
+    buf = replay.init(4, R, OBS, A, K)
     insert = jax.jit(replay.insert)
     buf = insert(buf, make_episodes([1, 2, 3], [R, 10, 3]))
     buf = insert(buf, make_episodes([4, 5, 6], [R, 17, R]))  # overwrites slots 0 and 1
@@ -100,21 +100,21 @@ def test_contexts_are_the_n_preceding_transitions(batch):
         np.testing.assert_array_equal(batch.ctx_reward[b], np.where(m, ep * 100 + t, 0))
     assert seen_partial and np.any(batch.ctx_mask.sum(1) == 0)
     ctx = batch.context
-    assert ctx.obs.shape == (B, N, O) and ctx.mask.shape == (B, N)
+    assert ctx.obs.shape == (B, N, OBS) and ctx.mask.shape == (B, N)
 
 
 def test_sampling_is_vmappable_and_an_empty_buffer_is_all_masked(filled):
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
     out = jax.vmap(lambda k: replay.sample(filled, k, 2, L, N))(keys)
-    assert out.obs.shape == (3, 2, L, O) and out.ctx_mask.shape == (3, 2, N)
-    empty = replay.sample(replay.init(2, R, O, A, K), keys[0], 2, L, N)
+    assert out.obs.shape == (3, 2, L, OBS) and out.ctx_mask.shape == (3, 2, N)
+    empty = replay.sample(replay.init(2, R, OBS, A, K), keys[0], 2, L, N)
     assert float(empty.mask.sum()) == 0 and float(empty.ctx_mask.sum()) == 0
     assert float(jnp.abs(empty.obs).sum()) == 0
 
 
 def test_bad_arguments_raise_value_error(filled):
     with pytest.raises(ValueError, match="capacity=0"):
-        replay.init(0, R, O, A, K)
+        replay.init(0, R, OBS, A, K)
     with pytest.raises(ValueError, match="exceed the capacity"):
         replay.insert(filled, make_episodes([1, 2, 3, 4, 5], [R] * 5))
     bad = make_episodes([1], [R])

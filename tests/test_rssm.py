@@ -19,7 +19,7 @@ from hip_jax.rssm import (
     zero_state,
 )
 
-O, A, T, B, L = 4, 2, 3, 3, 6
+OBS, A, T, B, L = 4, 2, 3, 3, 6
 
 
 def np_kl(m1, s1, m2, s2):
@@ -73,9 +73,9 @@ def test_kl_balancing_value_and_gradients():
 @pytest.fixture(scope="module")
 def setup():
     cfg = dataclasses.replace(AgentConfig.preset("tiny"), task_source="oracle")
-    model = WorldModel(cfg, O)
+    model = WorldModel(cfg, OBS)
     ks = jax.random.split(jax.random.PRNGKey(0), 5)
-    obs = jax.random.normal(ks[0], (B, L, O))
+    obs = jax.random.normal(ks[0], (B, L, OBS))
     action = jnp.tanh(jax.random.normal(ks[1], (B, L, A)))
     reward = jax.random.normal(ks[2], (B, L))
     task = jnp.broadcast_to(jax.random.normal(ks[3], (B, 1, T)), (B, L, T))

@@ -175,8 +175,20 @@ class Agent:
         length = batch.obs.shape[1]
         return jnp.broadcast_to(lat[:, None], (lat.shape[0], length, lat.shape[-1])), stats
 
+    def check_batch(self, batch: Batch) -> None:
+        """Raise ``ValueError`` (at trace time) when the batch's sizes do not fit the agent."""
+        want = dict(obs=self.obs_size, action=self.action_size, ctx_obs=self.obs_size,
+                    ctx_next_obs=self.obs_size, ctx_action=self.action_size)
+        if self.cfg.task_source == "oracle":
+            want["task"] = self.task_size
+        for name, size in want.items():
+            shape = getattr(batch, name).shape
+            if shape[-1] != size:
+                raise ValueError(f"batch.{name} has shape {shape}: allowed a last axis of {size}")
+
     def world_model_loss(self, wm_params, batch: Batch, key: jax.Array):
         """Negative ELBO of the batch; aux: (posterior states, task input [B, L, T], metrics)."""
+        self.check_batch(batch)
         task_key, obs_key = jax.random.split(key)
         task, stats = self.sequence_task(wm_params, batch, task_key)
         loss, aux = model_loss(self.model, wm_params, batch.obs, batch.action, batch.reward,

@@ -1,6 +1,6 @@
 """Aggregate statistics over seeds, with stratified bootstrap confidence intervals.
 
-The paper (Section 5) reports returns over 10 seeds; following Agarwal et al. (2021, "Deep RL at
+The paper (Section 4) reports returns over 10 seeds; following Agarwal et al. (2021, "Deep RL at
 the edge of the statistical precipice", the ``rliable`` library) we summarise seeds by the
 interquartile mean (IQM) with 95% stratified-bootstrap percentile confidence intervals, and also
 give the mean and the median.

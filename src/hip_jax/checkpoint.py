@@ -9,7 +9,10 @@ writes every step into ``<step>.orbax-checkpoint-tmp`` and renames it to ``<step
 items are on disk, so a process killed mid-save leaves at most a temporary folder behind. That
 folder is never reported by :meth:`Checkpointer.latest_step` (which lists finalised steps from the
 file system, not orbax's in-memory list, which already holds a step whose save is still running)
-and is removed when the next writer opens the directory.
+and is removed when the next writer opens the directory (open other readers with
+``read_only=True``: a writer's start-up clean-up would delete a save in flight). Pruning deletes
+the oldest step only after the new one is final, so a kill during pruning can leave an old step
+half-deleted but never affects the latest one.
 
 What is stored for the state: its leaves as a flat ``{"leaf_<i>": array}`` dict plus a manifest
 (key path, shape, dtype, kind of every leaf) inside the metadata item. Restoring walks a template
@@ -101,6 +104,9 @@ def _manifest(tree: Any) -> list[dict]:
 
 
 def _stored(leaf: Any) -> Any:
+    """The array orbax writes for a leaf. Before an asynchronous ``save`` returns, orbax copies
+    JAX arrays off the device and deep-copies NumPy arrays (its ``NumpyHandler`` default), so the
+    caller may donate or mutate them afterwards (tested)."""
     if _is_key(leaf):
         return jax.random.key_data(leaf)
     if isinstance(leaf, (jax.Array, np.ndarray)):
@@ -128,8 +134,9 @@ class Checkpointer:
         directory: folder holding one sub-folder per saved step (created if missing).
         max_to_keep: how many of the most recent complete checkpoints to keep (``None``: all).
         async_save: if True (default) :meth:`save` returns once the arrays are copied off the
-            device and the files are written by a background thread; call :meth:`wait` before
-            depending on it. Otherwise :meth:`save` blocks until the step is finalised.
+            device (and NumPy leaves copied) and the files are written by a background thread; call
+            :meth:`wait` before depending on it. Otherwise :meth:`save` blocks until the step is
+            finalised. Either way the state may be changed or donated once ``save`` returns.
         read_only: open an existing directory for restoring only (no saving, and temporary folders
             of a writer that may still be running are left alone).
     """
@@ -152,6 +159,7 @@ class Checkpointer:
         if read_only and not os.path.isdir(self.directory):
             raise ValueError(f"directory={self.directory!r} does not exist (read_only=True)")
         self.max_to_keep = max_to_keep
+        self.async_save = async_save
         self.read_only = read_only
         options = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep,

@@ -1,6 +1,7 @@
-"""2-D t-SNE projections of latent task and latent state trajectories (paper, Appendix D.3).
+"""2-D t-SNE projections of latent task and latent state trajectories (paper, appendix C.6).
 
-Appendix D.3 ("Latent Space Visualizations") records, during evaluation across tasks, the
+The paper's appendix "Latent Space Visualizations" (C.6 in its source, label
+``appen:latent_state_task_space_visualizations``) records, during evaluation across tasks, the
 posterior latent states (deterministic ``h`` and stochastic ``s`` concatenated) and the latent
 task ``l`` of the task-inference agent, and projects each with t-SNE (van der Maaten & Hinton,
 2008), colouring points by task: side by side, the task-inference Dreamer's latent task space and
@@ -8,7 +9,7 @@ latent state space, and the latent state spaces of the vanilla and oracle Dreame
 
 - :func:`tsne_projection`: ``[N, D] -> [N, 2]`` with scikit-learn's ``TSNE`` (PCA init).
 - :func:`plot_latents`: one scatter plot coloured by label, written to a PNG.
-- :func:`latent_space_figure`: the Appendix-D row of panels from arrays of ``h``, ``s``, ``l``.
+- :func:`latent_space_figure`: the appendix-C.6 row of panels from arrays of ``h``, ``s``, ``l``.
 
 Host-side NumPy only: pass arrays fetched from the device (``jax.device_get``).
 """
@@ -145,7 +146,7 @@ def latent_space_figure(
     title: str | None = None,
     n_threads: int = 1,
 ) -> dict[str, np.ndarray]:
-    """Appendix-D figure: t-SNE panels of the latent task space and latent state spaces.
+    """The appendix-C.6 figure: t-SNE panels of the latent task space and latent state spaces.
 
     Args:
         h, s: deterministic and stochastic posterior states ``[..., D_h]``, ``[..., D_s]`` with

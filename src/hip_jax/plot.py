@@ -4,7 +4,7 @@
 and writes, next to ``FILE`` (default ``DIR/curves.png``):
 
 - ``curves.png``: evaluation return vs environment steps, one line per agent, the IQM over seeds
-  with its 95% stratified-bootstrap band (:mod:`hip_jax.analysis`; the paper's Section 5 curves
+  with its 95% stratified-bootstrap band (:mod:`hip_jax.analysis`; the paper's Section 4 curves
   average 10 seeds);
 - ``summary.csv``: one row per (agent, seed): epochs logged, env steps, final and best evaluation
   return;

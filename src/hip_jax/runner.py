@@ -122,8 +122,12 @@ class Run:
         path.write_text("".join(k + "\n" for k in kept))
 
     # ------------------------------------------------------------------------------ the run
-    def execute(self) -> dict:
-        """Run (or resume) to the end; returns the final per-seed evaluation returns."""
+    def execute(self, max_chunks: int | None = None) -> dict | None:
+        """Run (or resume) to the end; returns the final per-seed evaluation returns.
+
+        ``max_chunks``: stop after that many chunks in this call (as a preempted job would) and
+        return None; calling again resumes from the last checkpoint.
+        """
         cfg, trainer = self.config, self.trainer
         self._write_config()
         if (self.run_dir / "done.json").exists():
@@ -157,6 +161,8 @@ class Run:
         final = None
         try:
             for c in range(start, trainer.num_chunks):
+                if max_chunks is not None and c - start >= max_chunks:
+                    return None
                 t0 = time.perf_counter()
                 state, metrics = chunk(state)
                 metrics = jax.device_get(metrics)

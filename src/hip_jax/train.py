@@ -57,8 +57,10 @@ class Trainer:
     def __init__(self, config: Config):
         self.config = config
         e, t = config.env, config.train
-        self.env = envs.make(e.name, perturbations=e.perturbations, schedule=e.schedule,
-                             period=e.period, **dict(e.ranges))
+        options = dict(e.ranges)
+        if e.perturbations or e.schedule != "none":
+            options.update(perturbations=e.perturbations, schedule=e.schedule, period=e.period)
+        self.env = envs.make(e.name, **options)
         self.episode_steps = t.episode_steps(self.env.episode_length, e.action_repeat)
         self.agent = Agent(config.agent, self.env.observation_size, self.env.action_size,
                            self.env.task_size)

@@ -165,9 +165,12 @@ class DMCEnv:
         return jnp.stack([jnp.asarray(r(f), jnp.float32) for r in self._rewards])
 
     def data_at(self, qpos: jax.Array, qvel: jax.Array):
-        """An ``mjx.Data`` at the given ``qpos``/``qvel``, forwarded (as dm_control's reset)."""
+        """An ``mjx.Data`` at ``qpos``/``qvel`` with what observations and rewards read computed.
+
+        (Kinematics and subtree velocities, :func:`dmc_domains.refresh`; forces are not.)
+        """
         data = self._template.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel))
-        return mjx.forward(self.model, data)
+        return dmc_domains.refresh(self._dm, data)
 
     def _oracle(self, task) -> jax.Array:
         if self.task_size == 0:

@@ -161,6 +161,12 @@ def build(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0) -> DomainM
     return DomainModel(domain, m, mjx.put_model(m, impl="jax"), n_sub, dt, _ids(m, domain), const)
 
 
+def _field(d, name: str):
+    """A field of ``mjx.Data`` that newer MJX keeps under ``d._impl`` (JAX backend), else ``d``."""
+    impl = getattr(d, "_impl", None)
+    return getattr(impl if impl is not None and hasattr(impl, name) else d, name)
+
+
 def refresh(dm: DomainModel, d):
     """Recompute what observations and rewards read at the current ``qpos``/``qvel``.
 
@@ -195,8 +201,8 @@ def features(dm: DomainModel, d) -> dict:
     i = dm.ids
     if dm.name == "cheetah":
         return dict(
-            speed=d.subtree_linvel[i["torso"], 0],
-            angmom=d.subtree_angmom[i["torso"], 1],
+            speed=_field(d, "subtree_linvel")[i["torso"], 0],
+            angmom=_field(d, "subtree_angmom")[i["torso"], 1],
             z_torso=d.xpos[i["torso"], 2],
             z_bfoot=d.xpos[i["bfoot"], 2],
             z_ffoot=d.xpos[i["ffoot"], 2],
@@ -206,7 +212,7 @@ def features(dm: DomainModel, d) -> dict:
         return dict(
             height=z("torso"),
             upright=d.xmat[i["torso"], 2, 2],
-            hvel=d.subtree_linvel[i["torso"], 0],
+            hvel=_field(d, "subtree_linvel")[i["torso"], 0],
             z_lfoot=z("left_foot"),
             z_rfoot=z("right_foot"),
             z_lthigh=z("left_thigh"),
@@ -228,7 +234,7 @@ def features(dm: DomainModel, d) -> dict:
 def _penetrating(dm: DomainModel, d) -> jax.Array:
     """dm_control's ``physics.data.ncon > 0`` after ``after_reset``: any contact at dist < 0."""
     d = mjx.collision(dm.model, mjx.kinematics(dm.model, d))
-    return jnp.any(d.contact.dist < 0)
+    return jnp.any(_field(d, "contact").dist < 0)
 
 
 def _init_cup(dm: DomainModel, key, d, p_in_target):
@@ -262,11 +268,13 @@ def _init_cup(dm: DomainModel, key, d, p_in_target):
 
 
 def init(dm: DomainModel, key, d, p_in_target=0.0):
-    """A random initial state as dm_control's ``initialize_episode`` draws it (then forwarded).
+    """A random initial state as dm_control's ``initialize_episode`` draws it.
 
     cheetah: limited joints uniform in range, then 200 physics steps with zero control, time 0.
     walker, pendulum: limited joints uniform in range, unlimited hinges uniform in [-pi, pi].
     ball_in_cup: see :func:`_init_cup`. ``d`` is a fresh ``mjx.make_data`` (qpos0, zero velocity).
+    dm_control ends its reset with ``mj_forward``; here :func:`refresh` brings what observations
+    and rewards read up to date (the next ``mjx.step`` recomputes everything else from the state).
     """
     if dm.name == "ball_in_cup":
         d = _init_cup(dm, key, d, p_in_target)
@@ -277,4 +285,4 @@ def init(dm: DomainModel, key, d, p_in_target=0.0):
         if dm.name == "cheetah":
             d = jax.lax.fori_loop(0, _CHEETAH_SETTLE_STEPS, lambda _, x: mjx.step(dm.model, x), d)
             d = d.replace(time=jnp.zeros_like(d.time))
-    return mjx.forward(dm.model, d)
+    return refresh(dm, d)

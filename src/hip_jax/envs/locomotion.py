@@ -24,6 +24,12 @@ uses the action as given (MuJoCo clamps ``ctrl`` to [-1, 1]; so does Gymnasium).
 ``target_velocity`` (the objective change of Appendix C.2) replaces the forward term ``v_x`` by
 ``-|v_x - v_target|``; the healthy reward, the control cost and the termination stay.
 
+``reset`` computes the kinematics of the new state (``mjx.kinematics`` and ``mjx.com_pos``: body,
+geom and site poses, centres of mass), not a whole ``mjx.forward``: the observation needs only
+``qpos`` and ``qvel``, the next ``step`` recomputes everything, and a forward pass would double
+the compile time and the cost of auto-resets. Contacts, forces and accelerations in ``data`` are
+those of the first ``step``.
+
 A non-finite physics state (``qpos``, ``qvel``, observation or reward) ends the episode: ``done``
 and ``info["nan"]`` are 1, the observation is zeros and the reward 0.
 ``info`` holds ``task`` (the oracle vector), ``nan`` and ``x_velocity``.
@@ -155,7 +161,8 @@ class LocomotionEnv:
         else:
             qvel = jax.random.uniform(k_qvel, (m.nv,), minval=-noise, maxval=noise)
         data = self.perturbations.data(self._data0.replace(qpos=qpos, qvel=qvel), params)
-        data = mjx.forward(self.model(params), data)
+        model = self.model(params)
+        data = mjx.com_pos(model, mjx.kinematics(model, data))
         zero = jnp.zeros((), qpos.dtype)
         info = {"task": self.perturbations.task(params), "nan": zero, "x_velocity": zero}
         return State(data=data, obs=self._obs(data), reward=zero, done=zero, truncated=zero,

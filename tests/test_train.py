@@ -1,0 +1,179 @@
+"""The end-to-end trainer and its host loop (issues 4 and 5), on the ``tiny`` preset.
+
+Every run here uses the same small shapes (pendulum_2: the DMC pendulum with two skills, so the
+oracle has a task vector; 2 seeds vmapped), so the compiled programs are shared between tests and,
+through the persistent compilation cache, with the command-line subprocesses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hip_jax import experiments
+from hip_jax.runner import NonFiniteError, Run, first_nonfinite
+from hip_jax.train import Trainer
+
+EXP = "pendulum_2"
+SEEDS = 2
+
+
+def read(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """One finished tiny run per agent, 2 seeds vmapped."""
+    out = {}
+    for agent in experiments.AGENTS:
+        folder = tmp_path_factory.mktemp(f"run_{agent}")
+        config = experiments.build(EXP, agent, "tiny")
+        result = Run(config, SEEDS, folder, progress=False).execute()
+        out[agent] = (folder, result, config)
+    return out
+
+
+@pytest.mark.parametrize("agent", list(experiments.AGENTS))
+def test_every_agent_trains_and_logs_finite_metrics(runs, agent):
+    folder, result, config = runs[agent]
+    trainer = Trainer(config)
+    epochs = trainer.num_chunks * config.train.eval_every
+    per_epoch = config.train.num_envs * trainer.episode_steps * config.env.action_repeat
+    seed_steps = config.train.seed_episodes * trainer.episode_steps * config.env.action_repeat
+    assert len(result["final_eval_return"]) == SEEDS
+    logs = [read(folder / f"seed_{s}" / "metrics.jsonl") for s in range(SEEDS)]
+    for log in logs:
+        assert [r["epoch"] for r in log] == list(range(1, epochs + 1))
+        # Fixed-length episodes (pendulum never terminates): the step count is exact.
+        assert [r["env_steps"] for r in log] == [seed_steps + per_epoch * (e + 1)
+                                                  for e in range(epochs)]
+        for rec in log:
+            for k, v in rec.items():
+                if isinstance(v, float):
+                    assert math.isfinite(v), (k, rec["epoch"])
+            assert rec["params_finite"] == 1.0
+            assert rec["eval_return"] is not None  # eval_every = 1 in the tiny preset
+        assert {"model_loss", "actor_loss", "value_loss", "kl", "train_return"} <= set(log[0])
+    # Different seeds, different runs.
+    assert [r["model_loss"] for r in logs[0]] != [r["model_loss"] for r in logs[1]]
+    assert (folder / "config.json").exists() and (folder / "done.json").exists()
+    assert any((folder / "seed_0" / "tb").iterdir())
+
+
+def test_task_inputs_per_agent(runs):
+    """Only HiP-Dreamer logs statistics of an inferred l; all agents share one code path."""
+    hip = read(runs["hip"][0] / "seed_0" / "metrics.jsonl")[0]
+    vanilla = read(runs["vanilla"][0] / "seed_0" / "metrics.jsonl")[0]
+    assert "task_std" in hip and "task_std" not in vanilla
+
+
+def test_same_seed_same_run(runs, tmp_path):
+    folder, _, config = runs["hip"]
+    Run(config, SEEDS, tmp_path, progress=False).execute()
+    for s in range(SEEDS):
+        a = read(folder / f"seed_{s}" / "metrics.jsonl")
+        b = read(tmp_path / f"seed_{s}" / "metrics.jsonl")
+        strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
+        assert strip(a) == strip(b)
+
+
+def test_resume_gives_the_uninterrupted_metrics(runs, tmp_path):
+    folder, _, config = runs["hip"]
+    assert Run(config, SEEDS, tmp_path, progress=False).execute(max_chunks=2) is None
+    assert len(read(tmp_path / "seed_0" / "metrics.jsonl")) == 2 * config.train.eval_every
+    # A later process starts from the checkpoint of chunk 2.
+    result = Run(config, SEEDS, tmp_path, progress=False).execute()
+    assert result == runs["hip"][1]
+    strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
+    for s in range(SEEDS):
+        assert strip(read(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
+            strip(read(folder / f"seed_{s}" / "metrics.jsonl"))
+
+
+def test_a_finished_run_is_not_rerun(runs):
+    folder, result, config = runs["vanilla"]
+    before = (folder / "seed_0" / "metrics.jsonl").read_text()
+    assert Run(config, SEEDS, folder, progress=False).execute() == result
+    assert (folder / "seed_0" / "metrics.jsonl").read_text() == before
+
+
+def test_run_folder_refuses_another_config(runs):
+    folder, _, config = runs["oracle"]
+    other = experiments.apply_overrides(config, ["agent.model_lr=1e-3"])
+    with pytest.raises(ValueError, match="different config"):
+        Run(other, SEEDS, folder, progress=False).execute()
+
+
+def test_nonfinite_detection_names_quantity_seed_and_epoch():
+    metrics = {"model_loss": np.array([[1.0, 2.0, 3.0], [1.0, np.nan, np.inf]]),
+               "actor_loss": np.array([[1.0, np.inf, 1.0], [0.0, 0.0, 0.0]]),
+               "params_finite": np.ones((2, 3))}
+    assert first_nonfinite(metrics, first_epoch=10) == "non-finite actor_loss at epoch 12, seed 0"
+    metrics["params_finite"][1, 0] = 0.0
+    assert "parameter" in first_nonfinite(metrics, 0) and "epoch 1, seed 1" in \
+        first_nonfinite(metrics, 0)
+    assert first_nonfinite({"a": np.zeros((2, 3))}, 0) is None
+
+
+def test_nonfinite_run_stops_with_a_message(runs, tmp_path):
+    """A learning rate that makes the world model diverge stops the run, naming what and when."""
+    _, _, config = runs["vanilla"]
+    bad = experiments.apply_overrides(config, ["agent.model_lr=1e12", "agent.grad_clip=1e30"])
+    with pytest.raises(NonFiniteError, match=r"non-finite .* at epoch \d+, seed \d"):
+        Run(bad, SEEDS, tmp_path, progress=False).execute()
+
+
+def cli(*args, env=None):
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True,
+                          timeout=900, env={**os.environ, **(env or {})})
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("hip_jax.run", "--exp", "hopper_mas_intra"), "hopper_mass_intra"),
+    (("hip_jax.run", "--exp", EXP, "--agent", "dreamer"), "vanilla"),
+    (("hip_jax.run", "--exp", EXP, "--preset", "huge"), "smoke"),
+    (("hip_jax.run", "--exp", EXP, "agent.model_l=1"), "model_lr"),
+    (("hip_jax.run", "--exp", EXP, "agent.horizon=-3"), "horizon"),
+    (("hip_jax.run", "--exp", EXP, "train.episode_length=5000"), "episode_length"),
+    (("hip_jax.run", "--exp", "hopper_mass_intra", "env.schedule=weekly"), "intra"),
+    (("hip_jax.sweep", "--exp", EXP, "--agents", "hip,ppo"), "oracle"),
+])
+def test_cli_rejects_bad_input_before_compiling(args, needle):
+    proc = cli(*args)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert needle in proc.stderr
+
+
+def test_cli_lists_every_experiment():
+    proc = cli("hip_jax.run", "--list")
+    assert proc.returncode == 0
+    for name in ("hopper_mass_intra", "halfcheetah_target_velocity_inter",
+                 "walker2d_friction_inter", "cheetah_4", "halfcheetah_wind+target_velocity_inter"):
+        assert name in proc.stdout
+
+
+def test_sweep_writes_statistics_and_skips_finished_work(runs, tmp_path):
+    args = ("hip_jax.sweep", "--exp", EXP, "--agents", "hip,vanilla", "--seeds", str(SEEDS),
+            "--preset", "tiny", "--out", str(tmp_path), "--no-progress")
+    proc = cli(*args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in ("summary.csv", "curves.png", "final_table.md"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = (tmp_path / "summary.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * SEEDS
+    # The sweep's runs are the same programs as the runs above: same metrics.
+    for agent in ("hip", "vanilla"):
+        assert read(tmp_path / agent / "seed_1" / "metrics.jsonl")[-1]["model_loss"] == \
+            read(runs[agent][0] / "seed_1" / "metrics.jsonl")[-1]["model_loss"]
+    again = cli(*args)
+    assert again.returncode == 0
+    assert again.stdout.count("final evaluation return") == 2
