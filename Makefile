@@ -2,7 +2,7 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-EXP ?= halfcheetah_target_velocity_inter
+EXP ?= halfcheetah
 AGENT ?= hip
 SEEDS ?= 1
 PRESET ?= smoke

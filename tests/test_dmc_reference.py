@@ -17,7 +17,7 @@ from dm_control.suite import ball_in_cup, cheetah, pendulum, walker
 from dm_control.utils.rewards import tolerance as tol
 
 from hip_jax.envs import dmc
-from hip_jax.envs.dmc_tasks import TASKS
+from hip_jax.envs.dmc_tasks import PREFIX, TASKS
 
 INF = float("inf")
 N_ROLLOUT, N_SYNTH = 96, 96  # states per domain: from random-action rollouts, and synthetic
@@ -201,7 +201,7 @@ def test_observations_and_rewards_match_from_the_same_state(domain):
     qpos, qvel = np.concatenate([q_roll, q_syn]), np.concatenate([v_roll, v_syn])
     tasks = tuple(TASKS[domain])
     env = dmc.make_multitask(domain, tasks)
-    named = [e for e in map(dmc.make, dmc.names()) if e.domain == domain]
+    named = [dmc.make(n) for n in dmc.names() if n.startswith(PREFIX[domain] + "_")]
     assert {t for e in named for t in e.tasks} == set(tasks)
 
     @jax.jit

@@ -23,8 +23,9 @@ enable_x64 = jax.enable_x64 if hasattr(jax, "enable_x64") else jax.experimental.
 def _state_from_gym(env, data0, u, params):
     """A State whose physics is the Gymnasium env's current state (qpos, qvel, warm start)."""
     z = jnp.zeros(())
-    data = data0.replace(qpos=jnp.asarray(u.data.qpos), qvel=jnp.asarray(u.data.qvel),
-                         qacc_warmstart=jnp.asarray(u.data.qacc_warmstart))
+    # copies: jnp.asarray may alias NumPy memory that MuJoCo overwrites while JAX still reads it
+    data = data0.replace(qpos=jnp.array(u.data.qpos.copy()), qvel=jnp.array(u.data.qvel.copy()),
+                         qacc_warmstart=jnp.array(u.data.qacc_warmstart.copy()))
     info = {"task": jnp.zeros((env.task_size,)), "nan": z, "x_velocity": z}
     return State(data=data, obs=jnp.zeros((env.observation_size,)), reward=z, done=z,
                  truncated=z, step=jnp.zeros((), jnp.int32), params=params,
@@ -55,8 +56,8 @@ def test_matches_gymnasium_v5(name):
         worst, terminations = np.zeros((len(runs), 3)), 0
         for _ in range(200):
             action = rng.uniform(-1.0, 1.0, act_size)
-            outs = [step(_state_from_gym(e, d0, u, p), jnp.asarray(action))
-                    for e, step, d0, p in runs]
+            outs = jax.block_until_ready([step(_state_from_gym(e, d0, u, p), jnp.array(action))
+                                          for e, step, d0, p in runs])
             obs, reward, term, trunc, info = genv.step(action)
             expected = [reward, -abs(info["x_velocity"]) + info["reward_ctrl"]]
             for i, out in enumerate(outs):

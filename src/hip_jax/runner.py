@@ -95,8 +95,9 @@ class Run:
 
     def _write_config(self):
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        record = dict(config=self.config.to_dict(), seeds=self.seeds, offset=self.offset,
-                      jax=jax.__version__, device=jax.devices()[0].device_kind)
+        record = dict(config=json.loads(json.dumps(self.config.to_dict())), seeds=self.seeds,
+                      offset=self.offset, jax=jax.__version__,
+                      device=jax.devices()[0].device_kind)
         path = self.run_dir / "config.json"
         if path.exists():
             old = json.loads(path.read_text())

@@ -80,7 +80,7 @@ class DMCEnv:
         self.task_size = len(tasks) if len(tasks) > 1 else 0
         self.episode_length = int(episode_length)
         self._template = mjx.make_data(self.model, impl="jax")
-        self.observation_size = int(self.observation(self._template).shape[0])
+        self.observation_size = int(jax.eval_shape(self.observation, self._template).shape[0])
 
     def __repr__(self) -> str:
         return f"DMCEnv({self.domain!r}, {self.tasks!r}, episode_length={self.episode_length})"

@@ -19,7 +19,9 @@ Initial states follow each dm_control (or TD-MPC2) ``initialize_episode`` in dis
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import importlib
 from typing import Any
 
@@ -66,11 +68,18 @@ def _name2id(m, kind, name):
     return i
 
 
-def load_mj_model(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0):
-    """dm_control's model of ``domain`` as an ``MjModel``, with the changes described above."""
+@functools.cache
+def _dm_control_model(domain: str):
     suite = importlib.import_module(f"dm_control.suite.{domain}")
     xml, assets = suite.get_model_and_assets()
-    m = mujoco.MjModel.from_xml_string(xml, assets)
+    return mujoco.MjModel.from_xml_string(xml, assets)
+
+
+def load_mj_model(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0):
+    """dm_control's model of ``domain`` as an ``MjModel``, with the changes described above."""
+    if domain not in CONTROL_TIMESTEP:
+        raise ValueError(f"unknown DMC domain {domain!r}; allowed: {tuple(CONTROL_TIMESTEP)}")
+    m = copy.copy(_dm_control_model(domain))
     m.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_ENERGY)
     if tdmpc2 and domain in _FLOOR:
         geom, length = _FLOOR[domain]
@@ -232,9 +241,11 @@ def features(dm: DomainModel, d) -> dict:
 
 
 def _penetrating(dm: DomainModel, d) -> jax.Array:
-    """dm_control's ``physics.data.ncon > 0`` after ``after_reset``: any contact at dist < 0."""
-    d = mjx.collision(dm.model, mjx.kinematics(dm.model, d))
-    return jnp.any(_field(d, "contact").dist < 0)
+    """dm_control's ``physics.data.ncon > 0`` after ``after_reset``: any contact at dist < 0.
+
+    ``d`` must have current kinematics (geom poses).
+    """
+    return jnp.any(_field(mjx.collision(dm.model, d), "contact").dist < 0)
 
 
 def _init_cup(dm: DomainModel, key, d, p_in_target):
@@ -251,8 +262,8 @@ def _init_cup(dm: DomainModel, key, d, p_in_target):
 
     def propose(key):
         q = jax.random.uniform(key, (2,), d.qpos.dtype, low, high)
-        cand = d.replace(qpos=d.qpos.at[adr].set(q))
-        inside = features(dm, mjx.kinematics(dm.model, cand))["in_target"] > 0
+        cand = mjx.kinematics(dm.model, d.replace(qpos=d.qpos.at[adr].set(q)))
+        inside = features(dm, cand)["in_target"] > 0
         return cand, ~_penetrating(dm, cand) & (inside | ~want_in)
 
     def body(carry):

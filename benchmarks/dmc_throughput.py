@@ -1,0 +1,127 @@
+"""Environment steps per second of the DMC benchmarks on MJX, at several batch sizes.
+
+    python benchmarks/dmc_throughput.py [--domains cheetah,walker,cup,pendulum]
+        [--batches 1,1024,8192] [--steps 100] [--append benchmarks/RESULTS.md]
+
+For each domain the paper's largest multi-task benchmark of it (cheetah_10, walker_8, cup_2,
+pendulum_2: physics, observation and the ``lax.switch`` reward) is stepped ``--steps`` times by a
+jitted ``lax.scan`` over ``vmap(env.step)`` with uniform random actions drawn inside the scan;
+one environment step is dm_control's control step (cheetah 1, walker 10, cup 10, pendulum 1
+physics steps). The first call compiles (its time is reported separately); the rate is the best of
+``--repeats`` timed calls after it. Prints a markdown table with the device, date and git commit;
+``--append FILE`` also appends it to FILE under the heading "DMC throughput".
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import subprocess
+import sys
+import time
+
+import jax
+
+from hip_jax.envs import dmc
+
+BENCH = {"cheetah": "cheetah_10", "walker": "walker_8", "cup": "cup_2", "pendulum": "pendulum_2"}
+ALIASES = {"ball_in_cup": "cup"}
+
+
+def _ints(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError as e:
+        raise ValueError(f"--batches {text!r}: expected comma-separated ints > 0") from e
+    if not values or any(v <= 0 for v in values):
+        raise ValueError(f"--batches {text!r}: expected comma-separated ints > 0")
+    return values
+
+
+def _domains(text: str) -> list[str]:
+    names = [ALIASES.get(d.strip(), d.strip()) for d in text.split(",") if d.strip()]
+    bad = [d for d in names if d not in BENCH]
+    if bad or not names:
+        raise ValueError(f"--domains {text!r}: unknown {bad}; allowed: {tuple(BENCH)}")
+    return names
+
+
+def measure(name: str, batch: int, steps: int, repeats: int = 3) -> dict:
+    """Compile time and steps/s of ``steps`` steps of ``batch`` environments of ``name``."""
+    env = dmc.make(name)
+
+    def run(state, key):
+        def body(state, key):
+            action = jax.random.uniform(key, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            state = jax.vmap(env.step)(state, action)
+            return state, state.reward.mean()
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))
+
+    run = jax.jit(run)
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+    key = jax.random.PRNGKey(1)
+    t0 = time.perf_counter()
+    state, _ = jax.block_until_ready(run(state, key))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        state, _ = jax.block_until_ready(run(state, jax.random.fold_in(key, i)))
+        best = min(best, time.perf_counter() - t0)
+    return dict(compile_s=compile_s, seconds=best, steps_per_s=batch * steps / best)
+
+
+def _commit() -> str:
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, check=True,
+                             capture_output=True, text=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=here, check=True,
+                               capture_output=True, text=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return sha + ("+local changes" if dirty else "")
+
+
+def main(argv=None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--domains", default="cheetah,walker,cup,pendulum")
+    parser.add_argument("--batches", default="1,1024,8192")
+    parser.add_argument("--steps", type=int, default=100, help="environment steps per timed call")
+    parser.add_argument("--repeats", type=int, default=3, help="timed calls (the best is kept)")
+    parser.add_argument("--append", default=None, help="markdown file to append the table to")
+    args = parser.parse_args(argv)
+    domains, batches = _domains(args.domains), _ints(args.batches)
+    if args.steps <= 0 or args.repeats <= 0:
+        raise ValueError(f"--steps {args.steps} / --repeats {args.repeats}: expected ints > 0")
+    dev = jax.devices()[0]
+    lines = [
+        f"Device: {dev.platform} ({dev.device_kind}), JAX {jax.__version__}, "
+        f"{datetime.date.today().isoformat()}, commit {_commit()}; "
+        f"{args.steps} steps per call, best of {args.repeats}.",
+        "",
+        "| domain (benchmark) | substeps | " + " | ".join(f"N={b}" for b in batches) + " |",
+        "|---|---|" + "---|" * len(batches),
+    ]
+    for domain in domains:
+        name = BENCH[domain]
+        cells = []
+        for batch in batches:
+            r = measure(name, batch, args.steps, args.repeats)
+            cells.append(f"{r['steps_per_s']:,.0f} (compile {r['compile_s']:.0f} s)")
+            print(f"{name} N={batch}: {r}", file=sys.stderr, flush=True)
+        n_sub = dmc.make(name).n_sub_steps
+        lines.append(f"| {domain} ({name}) | {n_sub} | " + " | ".join(cells) + " |")
+    table = "\n".join(lines)
+    print(table)
+    if args.append:
+        with open(args.append, "a") as f:
+            f.write("\n## DMC throughput\n\nEnvironment steps per second (`benchmarks/"
+                    "dmc_throughput.py`).\n\n" + table + "\n")  # fmt: skip
+    return table
+
+
+if __name__ == "__main__":
+    main()
