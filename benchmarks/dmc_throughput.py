@@ -9,7 +9,7 @@ jitted ``lax.scan`` over ``vmap(env.step)`` with uniform random actions drawn in
 one environment step is dm_control's control step (cheetah 1, walker 10, cup 10, pendulum 1
 physics steps). The first call compiles (its time is reported separately); the rate is the best of
 ``--repeats`` timed calls after it. Prints a markdown table with the device, date and git commit;
-``--append FILE`` also appends it to FILE under the heading "DMC throughput".
+``--append FILE`` also appends it to FILE (under the heading "DMC throughput", added if missing).
 """
 
 from __future__ import annotations
@@ -116,10 +116,16 @@ def main(argv=None) -> str:
         lines.append(f"| {domain} ({name}) | {n_sub} | " + " | ".join(cells) + " |")
     table = "\n".join(lines)
     print(table)
-    if args.append:
+    if args.append:  # the section heading once, then one table per run
+        heading = "## DMC throughput"
+        try:
+            with open(args.append) as f:
+                has_heading = heading in f.read()
+        except FileNotFoundError:
+            has_heading = False
         with open(args.append, "a") as f:
-            f.write("\n## DMC throughput\n\nEnvironment steps per second (`benchmarks/"
-                    "dmc_throughput.py`).\n\n" + table + "\n")  # fmt: skip
+            f.write("\n" if has_heading else f"\n{heading}\n\n")
+            f.write(table + "\n")
     return table
 
 

@@ -4,10 +4,13 @@
 # processes on the one GPU at once (each seeds-vmapped program is latency-bound), then the sweep
 # statistics are computed from whatever the runs reached.
 # Usage (on the GPU machine): bash benchmarks/gpu_agents.sh OUT_DIR MINUTES [key=value ...]
+# Writes into OUT_DIR only a few flat files: the agents' logs, curves.png, summary.csv,
+# final_table.md and metrics.tgz (every seed's metrics.jsonl).
 set -u
-out=${1:?out dir}; minutes=${2:-8}; shift 2 || true
+report=${1:?out dir}; minutes=${2:-8}; shift 2 || true
 exp=halfcheetah_target_velocity_inter
-mkdir -p "$out"
+out=$(mktemp -d)
+mkdir -p "$report"
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
 for agent in hip vanilla oracle; do
   timeout "$((minutes * 60))" python -m hip_jax.run --exp $exp --agent $agent --seeds 3 \
@@ -15,6 +18,9 @@ for agent in hip vanilla oracle; do
 done
 wait
 python -m hip_jax.plot "$out/sweep" --title "$exp (paper preset, partial)" || true
+cp "$out"/*.log "$report"/ 2>/dev/null
+cp "$out"/sweep/curves.png "$out"/sweep/summary.csv "$out"/sweep/final_table.md "$report"/ 2>/dev/null
+tar czf "$report/metrics.tgz" -C "$out" $(cd "$out" && find sweep -name metrics.jsonl -o -name config.json)
 for agent in hip vanilla oracle; do
   echo "== $agent"; grep -v "warp\|GLFW\|warn" "$out/$agent.log" | tail -3
   for s in 0 1 2; do

@@ -36,7 +36,7 @@ def commit() -> str:
         return "unknown"
 
 
-def measure(config, seeds: int, chunks: int) -> dict:
+def measure(config, seeds: int, chunks: int, warmup: int = 1) -> dict:
     trainer = Trainer(config)
     keys = seed_keys(seeds)
     t0 = time.perf_counter()
@@ -46,8 +46,9 @@ def measure(config, seeds: int, chunks: int) -> dict:
     t0 = time.perf_counter()
     compiled = chunk.lower(state).compile()
     compile_s = time.perf_counter() - t0
-    state, m = compiled(state)  # warm-up
-    jax.block_until_ready(m)
+    for _ in range(warmup):
+        state, m = compiled(state)
+        jax.block_until_ready(m)
     times = []
     for _ in range(chunks):
         t0 = time.perf_counter()
@@ -74,6 +75,7 @@ def main(argv=None) -> int:
     p.add_argument("--agents", default="hip")
     p.add_argument("--seeds", default="1,10")
     p.add_argument("--chunks", type=int, default=2)
+    p.add_argument("--warmup", type=int, default=1, help="untimed chunks after compiling")
     p.add_argument("--json", default=None)
     p.add_argument("overrides", nargs="*")
     args = p.parse_args(argv)
@@ -82,7 +84,7 @@ def main(argv=None) -> int:
     for agent in args.agents.split(","):
         config = experiments.build(args.exp, agent, args.preset, args.overrides)
         for seeds in (int(s) for s in args.seeds.split(",")):
-            row = dict(agent=agent, **measure(config, seeds, args.chunks))
+            row = dict(agent=agent, **measure(config, seeds, args.chunks, args.warmup))
             rows.append(row)
             print(json.dumps(row), flush=True)
     device = jax.devices()[0].device_kind

@@ -142,7 +142,7 @@ def test_runs_under_the_batched_wrapper():
     benv = wrappers.wrap(env, num_envs=8, action_repeat=2)
     assert benv.episode_length == 3 and benv.task_size == 2
     step = jax.jit(benv.step)
-    state = benv.reset(jax.random.PRNGKey(0))
+    state = jax.jit(benv.reset)(jax.random.PRNGKey(0))
     tasks, firsts = [np.asarray(state.params["task"])], []
     for t in range(9):
         state = step(state, jnp.full((8, 1), 0.5))

@@ -162,7 +162,6 @@ def build(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0) -> DomainM
     n_sub = int(round(dt / m.opt.timestep))
     if abs(n_sub * m.opt.timestep - dt) > 1e-9:
         raise ValueError(f"{domain}: control timestep {dt} is not a multiple of {m.opt.timestep}")
-    const = {}
     if domain == "ball_in_cup":
         const = _cup_boxes(m)
     else:

@@ -30,8 +30,10 @@ geom and site poses, centres of mass), not a whole ``mjx.forward``: the observat
 the compile time and the cost of auto-resets. Contacts, forces and accelerations in ``data`` are
 those of the first ``step``.
 
-A non-finite physics state (``qpos``, ``qvel``, observation or reward) ends the episode: ``done``
-and ``info["nan"]`` are 1, the observation is zeros and the reward 0.
+A diverged physics state ends the episode: a NaN, an infinity or a value above 1e10 (MuJoCo's
+``mjMAXVAL``, the bound of ``mj_checkPos/Vel/Acc``) in ``qpos``, ``qvel`` or ``qacc``, or a
+non-finite observation or reward, sets ``done`` and ``info["nan"]`` to 1, the observation to
+zeros and the reward to 0.
 ``info`` holds ``task`` (the oracle vector), ``nan`` and ``x_velocity``.
 """
 
@@ -90,6 +92,11 @@ def asset_path(xml: str) -> str:
     import gymnasium
 
     return os.path.join(os.path.dirname(gymnasium.__file__), "envs", "mujoco", "assets", xml)
+
+
+def _sane(x):
+    """No NaN or infinity and nothing above MuJoCo's mjMAXVAL (1e10), as ``mj_checkAcc``."""
+    return jnp.all(jnp.abs(x) <= 1e10)  # False for NaN as well
 
 
 def _between(x, bounds):
@@ -189,7 +196,7 @@ class LocomotionEnv:
         reward = (s.forward_reward_weight * forward + s.healthy_reward * healthy
                   - s.ctrl_cost_weight * jnp.sum(jnp.square(action)))
         done = (~healthy).astype(obs.dtype) if s.healthy_z is not None else jnp.zeros_like(reward)
-        finite = (jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel))
+        finite = (_sane(data.qpos) & _sane(data.qvel) & _sane(data.qacc)
                   & jnp.all(jnp.isfinite(obs)) & jnp.isfinite(reward))
         obs = jnp.where(finite, obs, 0.0)
         reward = jnp.where(finite, reward, 0.0).astype(obs.dtype)

@@ -1,0 +1,166 @@
+"""Environment steps per second: the batched wrapper against raw MJX physics, per robot and batch.
+
+    python benchmarks/env_throughput.py [--robots halfcheetah,hopper,walker2d]
+        [--batches 1,64,1024,8192] [--steps 100] [--repeats 3] [--out benchmarks/RESULTS.md]
+
+For each robot and batch size E it times three jitted ``lax.scan`` loops of ``--steps`` steps,
+each drawing uniform random actions inside the loop:
+
+* ``raw``: ``vmap`` over E of ``ctrl = a`` and ``frame_skip`` calls of ``mjx.step`` on the
+  unmodified model (the MJX physics-step rate, the reference);
+* ``plain``: ``hip_jax.envs.wrap(make(robot), E)`` (reward, termination, NaN guard, auto-reset);
+* ``perturbed``: the same with all six families under the ``intra`` schedule (period 200).
+
+Environment steps per second are ``E * steps / seconds`` (median of ``--repeats`` timed runs
+after one warm-up; compilation excluded). The table gives each wrapper's rate as a fraction of
+the raw rate: 1.0 means the wrapper costs nothing. Episodes end (and auto-reset) only where a
+robot falls within ``--steps`` steps, so use ``--steps 1000`` to include HalfCheetah's resets.
+Results are printed as markdown and appended to ``--out`` (section "Environment throughput")
+with the device, date and git commit; ``--out -`` only prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+from mujoco import mjx
+
+from hip_jax import envs
+from hip_jax.envs.locomotion import ROBOTS
+
+SECTION = "## Environment throughput"
+
+
+def _raw_loop(env, batch, steps):
+    """A jitted scan of raw MJX physics steps (frame skip included) over a batch."""
+    model, frame_skip = env.mjx_model, env.spec.frame_skip
+
+    def one(d, a):
+        d = d.replace(ctrl=a)
+        return jax.lax.fori_loop(0, frame_skip, lambda _, x: mjx.step(model, x), d)
+
+    def run(carry):
+        data, key = carry
+
+        def body(c, _):
+            d, k = c
+            k, sub = jax.random.split(k)
+            a = jax.random.uniform(sub, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            return (jax.vmap(one)(d, a), k), None
+
+        return jax.lax.scan(body, (data, key), None, length=steps)[0]
+
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+    return jax.jit(run), (states.data, jax.random.PRNGKey(1))
+
+
+def _wrapper_loop(env, batch, steps):
+    """A jitted scan of wrapper steps (action repeat 1, auto-reset) over a batch."""
+    benv = envs.wrap(env, batch)
+
+    def run(carry):
+        state, key = carry
+
+        def body(c, _):
+            s, k = c
+            k, sub = jax.random.split(k)
+            a = jax.random.uniform(sub, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            return (benv.step(s, a), k), None
+
+        return jax.lax.scan(body, (state, key), None, length=steps)[0]
+
+    return jax.jit(run), (jax.jit(benv.reset)(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+
+
+def _rate(loop, carry, batch, steps, repeats):
+    fn = loop.lower(carry).compile()
+    carry = jax.block_until_ready(fn(carry))  # warm-up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        carry = jax.block_until_ready(fn(carry))
+        times.append(time.perf_counter() - t)
+    return batch * steps / float(np.median(times))
+
+
+def _commit() -> str:
+    try:
+        root = os.path.dirname(os.path.abspath(__file__))
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
+                             capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=root, capture_output=True, text=True).stdout.strip()
+        return out + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main(argv=None) -> str:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--robots", default=",".join(ROBOTS))
+    p.add_argument("--batches", default="1,64,1024,8192")
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RESULTS.md"))
+    args = p.parse_args(argv)
+    robots = [r for r in args.robots.split(",") if r]
+    bad = [r for r in robots if r not in ROBOTS]
+    if bad:
+        raise ValueError(f"unknown robots {bad}; allowed: {tuple(ROBOTS)}")
+    batches = [int(b) for b in args.batches.split(",") if b]
+    if any(b <= 0 for b in batches) or args.steps <= 0 or args.repeats <= 0:
+        raise ValueError("--batches, --steps and --repeats must be positive")
+
+    dev = jax.devices()[0]
+    lines = [
+        f"### {dev.device_kind} ({dev.platform}), {datetime.date.today().isoformat()}, "
+        f"commit {_commit()}",
+        "",
+        f"`python benchmarks/env_throughput.py {' '.join(argv or sys.argv[1:])}` "
+        f"(JAX {jax.__version__}, {args.steps} steps, median of {args.repeats}). Environment "
+        "steps per second; the fractions are of the raw MJX rate.",
+        "",
+        "| robot | envs | raw MJX | wrapper, no perturbation | fraction | "
+        "wrapper, 6 families intra | fraction |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for robot in robots:
+        plain = envs.make(robot)
+        pert = envs.make(robot, envs.FAMILIES, schedule="intra", period=200)
+        for b in batches:
+            raw = _rate(*_raw_loop(plain, b, args.steps), b, args.steps, args.repeats)
+            r_plain = _rate(*_wrapper_loop(plain, b, args.steps), b, args.steps, args.repeats)
+            r_pert = _rate(*_wrapper_loop(pert, b, args.steps), b, args.steps, args.repeats)
+            row = (f"| {robot} | {b} | {raw:,.0f} | {r_plain:,.0f} | {r_plain / raw:.2f} | "
+                   f"{r_pert:,.0f} | {r_pert / raw:.2f} |")
+            lines.append(row)
+            print(row, flush=True)
+    block = "\n".join(lines) + "\n"
+    print(block)
+    if args.out != "-":
+        _write(args.out, block)
+    return block
+
+
+def _write(path: str, block: str) -> None:
+    """Adds ``block`` at the end of the section "Environment throughput" (made if absent)."""
+    text = open(path).read() if os.path.exists(path) else "# Benchmark results\n"
+    if SECTION not in text:
+        text = text.rstrip("\n") + "\n\n" + SECTION + "\n"
+    start = text.index(SECTION) + len(SECTION)
+    end = text.find("\n## ", start)
+    end = len(text) if end < 0 else end + 1
+    head, tail = text[:end].rstrip("\n"), text[end:]
+    with open(path, "w") as f:
+        f.write(head + "\n\n" + block + ("\n" + tail if tail else ""))
+
+
+if __name__ == "__main__":
+    main()
