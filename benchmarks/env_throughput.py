@@ -1,22 +1,31 @@
 """Environment steps per second: the batched wrapper against raw MJX physics, per robot and batch.
 
     python benchmarks/env_throughput.py [--robots halfcheetah,hopper,walker2d]
-        [--batches 1,64,1024,8192] [--steps 100] [--repeats 3] [--out benchmarks/RESULTS.md]
+        [--batches 1,64,1024,8192] [--steps 100] [--repeats 3] [--paper-ranges]
+        [--out benchmarks/RESULTS.md]
 
-For each robot and batch size E it times three jitted ``lax.scan`` loops of ``--steps`` steps,
-each drawing uniform random actions inside the loop:
+For each robot and batch size E it times jitted ``lax.scan`` loops of ``--steps`` steps, each
+drawing uniform random actions inside the loop:
 
 * ``raw``: ``vmap`` over E of ``ctrl = a`` and ``frame_skip`` calls of ``mjx.step`` on the
-  unmodified model (the MJX physics-step rate, the reference);
-* ``plain``: ``hip_jax.envs.wrap(make(robot), E)`` (reward, termination, NaN guard, auto-reset);
-* ``perturbed``: the same with all six families under the ``intra`` schedule (period 200).
+  unmodified model: the MJX physics-step rate, the reference;
+* ``plain``: ``hip_jax.envs.wrap(make(robot), E)`` (reward, termination, divergence guard,
+  auto-reset);
+* ``perturbed``: the wrapper with five families under the ``intra`` schedule (period 200) and
+  their ranges pinned to the nominal values (wind 0, joint 0, mass 1, friction nominal; target
+  velocity in [-6, 6] only changes the reward), so that the physics is exactly the raw one and
+  the difference is what sampling, resampling, model rebuilding (mass-derived fields included)
+  and the wrapper cost. (``actuator`` is left out: any value of it changes the physics; it costs
+  one multiplication.)
+* ``paper`` (with ``--paper-ranges``): all six families with the paper's ranges, what training
+  runs; its physics differs (falls, contacts, solver iterations), so its rate is not an overhead.
 
 Environment steps per second are ``E * steps / seconds`` (median of ``--repeats`` timed runs
-after one warm-up; compilation excluded). The table gives each wrapper's rate as a fraction of
-the raw rate: 1.0 means the wrapper costs nothing. Episodes end (and auto-reset) only where a
-robot falls within ``--steps`` steps, so use ``--steps 1000`` to include HalfCheetah's resets.
-Results are printed as markdown and appended to ``--out`` (section "Environment throughput")
-with the device, date and git commit; ``--out -`` only prints.
+after one warm-up; compilation excluded); fractions are of the raw rate (1.0: the wrapper costs
+nothing). Hopper and Walker2d fall under random actions and are auto-reset by the wrapper while
+the raw loop keeps simulating the fallen robot, so their fractions include the resets.
+Results are printed as markdown and added to ``--out`` (section "Environment throughput") with
+the device, date and git commit; ``--out -`` only prints.
 """
 
 from __future__ import annotations
@@ -79,6 +88,15 @@ def _wrapper_loop(env, batch, steps):
     return jax.jit(run), (jax.jit(benv.reset)(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
 
 
+def _pinned(robot: str):
+    """Five families at their nominal values, resampled every 200 steps (see the docstring)."""
+    probe = envs.make(robot, ("friction",), schedule="inter")
+    f0 = float(np.max(probe.perturbations.nominal_friction))
+    return envs.make(robot, ("wind", "joint", "mass", "friction", "target_velocity"), "intra",
+                     period=200, wind=(0.0, 0.0), joint=(0.0, 0.0), mass=(1.0, 1.0),
+                     friction=(f0, f0))
+
+
 def _rate(loop, carry, batch, steps, repeats):
     fn = loop.lower(carry).compile()
     carry = jax.block_until_ready(fn(carry))  # warm-up
@@ -108,6 +126,7 @@ def main(argv=None) -> str:
     p.add_argument("--batches", default="1,64,1024,8192")
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--paper-ranges", action="store_true")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RESULTS.md"))
     args = p.parse_args(argv)
     robots = [r for r in args.robots.split(",") if r]
@@ -125,21 +144,23 @@ def main(argv=None) -> str:
         "",
         f"`python benchmarks/env_throughput.py {' '.join(argv or sys.argv[1:])}` "
         f"(JAX {jax.__version__}, {args.steps} steps, median of {args.repeats}). Environment "
-        "steps per second; the fractions are of the raw MJX rate.",
+        "steps per second; in brackets the fraction of the raw MJX rate.",
         "",
-        "| robot | envs | raw MJX | wrapper, no perturbation | fraction | "
-        "wrapper, 6 families intra | fraction |",
-        "|---|---|---|---|---|---|---|",
+        "| robot | envs | raw MJX | wrapper | wrapper + 5 families (nominal values), intra |"
+        + (" wrapper + 6 families (paper ranges), intra |" if args.paper_ranges else ""),
+        "|---|---|---|---|---|" + ("---|" if args.paper_ranges else ""),
     ]
     for robot in robots:
-        plain = envs.make(robot)
-        pert = envs.make(robot, envs.FAMILIES, schedule="intra", period=200)
+        variants = [("plain", envs.make(robot)), ("perturbed", _pinned(robot))]
+        if args.paper_ranges:
+            variants.append(("paper", envs.make(robot, envs.FAMILIES, "intra", period=200)))
         for b in batches:
-            raw = _rate(*_raw_loop(plain, b, args.steps), b, args.steps, args.repeats)
-            r_plain = _rate(*_wrapper_loop(plain, b, args.steps), b, args.steps, args.repeats)
-            r_pert = _rate(*_wrapper_loop(pert, b, args.steps), b, args.steps, args.repeats)
-            row = (f"| {robot} | {b} | {raw:,.0f} | {r_plain:,.0f} | {r_plain / raw:.2f} | "
-                   f"{r_pert:,.0f} | {r_pert / raw:.2f} |")
+            raw = _rate(*_raw_loop(variants[0][1], b, args.steps), b, args.steps, args.repeats)
+            cells = [f"{raw:,.0f}"]
+            for _, env in variants:
+                r = _rate(*_wrapper_loop(env, b, args.steps), b, args.steps, args.repeats)
+                cells.append(f"{r:,.0f} ({r / raw:.2f})")
+            row = f"| {robot} | {b} | " + " | ".join(cells) + " |"
             lines.append(row)
             print(row, flush=True)
     block = "\n".join(lines) + "\n"

@@ -43,7 +43,7 @@ def test_sharded_seeds_match_unsharded(tmp_path):
         one = [{k: v for k, v in r.items() if k not in drop} for r in out["one"][s]]
         sharded = [{k: v for k, v in r.items() if k not in drop} for r in out["all"][s]]
         assert len(one) == len(sharded) > 0
-        for a, b in zip(one, sharded):
+        for a, b in zip(one, sharded, strict=False):
             assert a.keys() == b.keys()
             for k in a:
                 if isinstance(a[k], float):

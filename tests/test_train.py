@@ -10,8 +10,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -177,3 +179,30 @@ def test_sweep_writes_statistics_and_skips_finished_work(runs, tmp_path):
     again = cli(*args)
     assert again.returncode == 0
     assert again.stdout.count("final evaluation return") == 2
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(runs, tmp_path):
+    """SIGKILL a run at a random moment after its first checkpoint (a save may be in flight);
+    rerunning the command finishes it with the metrics of an uninterrupted run."""
+    folder, result, _ = runs["hip"]
+    args = [sys.executable, "-m", "hip_jax.run", "--exp", EXP, "--agent", "hip", "--seeds",
+            str(SEEDS), "--preset", "tiny", "--out", str(tmp_path), "--no-progress"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    ckpt = tmp_path / "checkpoints"
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
+            break
+        time.sleep(0.05)
+    time.sleep(float(np.random.default_rng().uniform(0.0, 0.5)))
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    steps = sorted(int(p.name) for p in ckpt.iterdir() if p.name.isdigit())
+    assert steps, "the run was killed before its first checkpoint"
+    again = cli(*args[2:])
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert json.loads((tmp_path / "done.json").read_text()) == result
+    strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
+    for s in range(SEEDS):
+        assert strip(read(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
+            strip(read(folder / f"seed_{s}" / "metrics.jsonl"))

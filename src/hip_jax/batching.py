@@ -40,7 +40,7 @@ def flat_vmap(fn):
 
             return jax.tree_util.tree_map(leaf, arg, batched)
 
-        flat = [prepare(a, b) for a, b in zip(args, in_batched)]
+        flat = [prepare(a, b) for a, b in zip(args, in_batched, strict=False)]
         out = wrapped(*flat)
         out = jax.tree_util.tree_map(
             lambda y: y.reshape((axis_size, y.shape[0] // axis_size) + y.shape[1:]), out)

@@ -18,10 +18,11 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import os
-import tomllib
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from hip_jax.config import AgentConfig, Config, EnvConfig, TrainConfig
 
@@ -57,7 +58,7 @@ def experiments_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "experiments"
 
 
-@lru_cache(maxsize=None)
+@cache
 def _load(directory: str) -> dict[str, Experiment]:
     folder = Path(directory)
     files = sorted(folder.glob("*.toml"))
@@ -205,5 +206,6 @@ def apply_overrides(config: Config, overrides) -> Config:
         section, field = _resolve(key.strip())
         sub = getattr(config, section)
         value = _parse(section, field, text.strip(), getattr(sub, field))
-        config = dataclasses.replace(config, **{section: dataclasses.replace(sub, **{field: value})})
+        sub = dataclasses.replace(sub, **{field: value})
+        config = dataclasses.replace(config, **{section: sub})
     return config

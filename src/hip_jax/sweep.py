@@ -22,7 +22,8 @@ from hip_jax.run import fail, select_devices
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hip_jax.sweep", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m hip_jax.sweep",
+                                description=__doc__.split("\n\n")[0])
     p.add_argument("--exp", required=True, help="experiment name (python -m hip_jax.run --list)")
     p.add_argument("--agents", default=None,
                    help="comma-separated, from " + ",".join(experiments.AGENTS)

@@ -46,6 +46,7 @@ import os
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from hip_jax.envs.base import State
@@ -223,7 +224,7 @@ def make(name: str, perturbations=(), schedule: str = "none", period: int = 200,
     """
     if name not in ROBOTS:
         raise ValueError(f"unknown robot {name!r}; allowed: {tuple(ROBOTS)}")
-    if (isinstance(episode_length, bool) or not isinstance(episode_length, int)
+    if (isinstance(episode_length, bool) or not isinstance(episode_length, (int, np.integer))
             or episode_length <= 0):
         raise ValueError(f"episode_length={episode_length!r}: expected an int > 0")
     config = parse_config(perturbations, schedule, period, **ranges)

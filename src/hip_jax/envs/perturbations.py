@@ -28,9 +28,10 @@ user gave (see ``Perturbations.task_slices``).
 Derived quantities. After a mass change MJX would still use the compile-time
 ``body_subtreemass``, ``body_invweight0``, ``dof_invweight0``, ``dof_M0`` and ``actuator_acc0``.
 All five are recomputed from the scaled masses exactly as ``mj_setConst`` does at ``qpos0``
-(mujoco issue #1607): the joint-space inertia at ``qpos0`` is ``sum_b s_b K_b + diag(armature)``
-with ``K_b`` precomputed from the body Jacobians, so the recomputation is a few small matrix
-products. (The test suite checks the result against ``mujoco.mj_setConst``.)
+(mujoco issue #1607; ``actuator_acc0`` for joint transmissions, the only kind here): the
+joint-space inertia at ``qpos0`` is ``sum_b s_b K_b + diag(armature)`` with ``K_b`` precomputed
+from the body Jacobians, so the recomputation is a few small matrix products. (The test suite
+checks the result against ``mujoco.mj_setConst``.)
 
 Friction. MuJoCo takes the elementwise maximum of the two geoms' friction for a contact. So that
 a foot's contact with the ground can go below the ground's own friction, the ``friction`` family
@@ -243,10 +244,12 @@ class Perturbations:
                 g = list(g)
                 avg[np.ix_(g, g)] = 1.0 / len(g)
         self._dof_avg = avg
-        moment = np.zeros((m.nu, nv))
-        for i in range(m.nu):
+        moment = np.zeros((m.nu, nv))  # actuator moments at qpos0 (joint transmissions)
+        self._joint_act = m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
+        for i in np.flatnonzero(self._joint_act):
             moment[i, self._act_dof[i]] = m.actuator_gear[i, 0]
         self._moment = moment
+        self._acc0 = np.array(m.actuator_acc0, dtype=np.float64)
         self._mass0 = np.array(m.body_mass, dtype=np.float64)
         self._inertia0 = np.array(m.body_inertia, dtype=np.float64)
 
@@ -334,6 +337,7 @@ class Perturbations:
         jac_minv = jnp.einsum("bki,ij,bkj->bk", self._jac, minv, self._jac)  # diag of J M^-1 J'
         invweight = jnp.stack([jac_minv[:, :3].mean(-1), jac_minv[:, 3:].mean(-1)], axis=-1)
         acc0 = jnp.linalg.norm(jnp.asarray(self._moment, scale.dtype) @ minv, axis=-1)
+        acc0 = jnp.where(self._joint_act, acc0, self._acc0)  # others: kept at compile time
         return {
             "body_mass": mass,
             "body_inertia": jnp.asarray(self._inertia0, scale.dtype) * s[:, None],

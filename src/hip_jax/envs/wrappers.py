@@ -36,6 +36,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from hip_jax.envs.base import State
 
@@ -55,7 +56,7 @@ def _where(cond, new, old):
 
 
 def _positive_int(name, value):
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
         raise ValueError(f"{name}={value!r}: expected an int > 0")
     return value
 
@@ -76,9 +77,8 @@ class BatchedEnv:
         shape = (num_envs,) if not isinstance(num_envs, (tuple, list)) else tuple(num_envs)
         if not shape:
             raise ValueError(f"num_envs={num_envs!r}: expected an int > 0 or a tuple of them")
-        for n in shape:
-            _positive_int("num_envs", n)
-        _positive_int("action_repeat", action_repeat)
+        shape = tuple(int(_positive_int("num_envs", n)) for n in shape)
+        action_repeat = int(_positive_int("action_repeat", action_repeat))
         if not isinstance(auto_reset, bool):
             raise ValueError(f"auto_reset={auto_reset!r}: expected True or False")
         self.env, self.batch_shape, self.num_envs = env, shape, math.prod(shape)
