@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 EXP ?= halfcheetah
 AGENT ?= hip
-SEEDS ?= 1
+SEEDS ?= 2
 PRESET ?= smoke
 ARGS ?=
 

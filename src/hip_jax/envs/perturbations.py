@@ -179,9 +179,9 @@ class Perturbations:
             np.any(m.actuator_biastype != 0) or np.any(m.actuator_dyntype != 0)
         ):
             raise ValueError("family 'actuator' needs plain motors (no bias, no dynamics)")
-        jnt = m.actuator_trnid[:, 0]
-        self._act_dof = m.jnt_dofadr[jnt]
-        self._nv = m.nv
+        joint_act = m.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
+        jnt = np.clip(m.actuator_trnid[:, 0], 0, max(m.njnt - 1, 0))
+        self._act_dof = np.where(joint_act, m.jnt_dofadr[jnt] if m.njnt else 0, -1)
         self._init_friction(m, feet, floor)
         if "mass" in self.families:
             self._init_mass(m)
