@@ -7,6 +7,7 @@ AGENT ?= hip
 SEEDS ?= 2
 PRESET ?= smoke
 ARGS ?=
+BENCH_ARGS ?= --batches 1,64 --steps 20 --out -
 
 .PHONY: install test run bench lint clean
 
@@ -25,7 +26,7 @@ run: install
 	$(BIN)/python -m hip_jax.run --exp $(EXP) --agent $(AGENT) --seeds $(SEEDS) --preset $(PRESET) $(ARGS)
 
 bench: install
-	$(BIN)/python benchmarks/env_throughput.py $(ARGS)
+	$(BIN)/python benchmarks/env_throughput.py $(BENCH_ARGS)
 
 lint: install
 	$(BIN)/ruff check src tests benchmarks experiments

@@ -16,11 +16,12 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 from hip_jax import experiments
-from hip_jax.runner import NonFiniteError, Run, first_nonfinite
+from hip_jax.runner import NonFiniteError, Run, first_nonfinite, seed_keys
 from hip_jax.train import Trainer
 
 EXP = "pendulum_2"
@@ -92,8 +93,16 @@ def test_resume_gives_the_uninterrupted_metrics(runs, tmp_path):
     assert Run(config, SEEDS, tmp_path, progress=False).execute(max_chunks=2) is None
     assert len(read(tmp_path / "seed_0" / "metrics.jsonl")) == 2 * config.train.eval_every
     # A later process starts from the checkpoint of chunk 2.
-    result = Run(config, SEEDS, tmp_path, progress=False).execute()
+    run = Run(config, SEEDS, tmp_path, progress=False)
+    result = run.execute()
     assert result == runs["hip"][1]
+    from hip_jax.checkpoint import Checkpointer
+
+    meta = Checkpointer(tmp_path / "checkpoints", read_only=True)
+    _, metadata = meta.restore(like=jax.eval_shape(jax.vmap(run.trainer.init),
+                                                   seed_keys(SEEDS)))
+    assert metadata["eval_history"][-1] == result["final_eval_return"]
+    assert len(metadata["eval_history"]) == run.trainer.num_chunks
     strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
     for s in range(SEEDS):
         assert strip(read(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
@@ -206,3 +215,19 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(runs, tmp_path):
     for s in range(SEEDS):
         assert strip(read(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
             strip(read(folder / f"seed_{s}" / "metrics.jsonl"))
+
+
+@pytest.mark.parametrize("name, agent", [
+    ("hopper_mass_intra", "oracle"), ("walker2d_friction_inter", "hip"),
+    ("halfcheetah_wind+target_velocity_inter", "oracle"), ("cheetah_4", "oracle"),
+])
+def test_representative_experiments_trace_through_the_trainer(name, agent):
+    """One representative per family traces (shapes, dtypes) through init and chunk: the
+    compiled families are pendulum_2 above and HalfCheetah in the learning test."""
+    trainer = Trainer(experiments.build(name, agent, "tiny"))
+    keys = seed_keys(2)
+    state = jax.eval_shape(jax.vmap(trainer.init), keys)
+    state, metrics = jax.eval_shape(jax.vmap(trainer.chunk), state)
+    assert metrics["eval"]["eval_return"].shape == (2,)
+    assert metrics["epochs"]["model_loss"].shape == (2, trainer.config.train.eval_every)
+    assert state.buffer.data.task.shape[-1] == trainer.env.task_size > 0

@@ -6,6 +6,7 @@ A run folder holds one agent of one experiment with its seeds vmapped in one pro
     RUN_DIR/seed_<k>/metrics.jsonl      one JSON object per epoch
     RUN_DIR/seed_<k>/tb/                TensorBoard events
     RUN_DIR/checkpoints/<chunk>/        orbax checkpoints of the whole seed-batched TrainState
+                                        (metadata: chunk, epoch, evaluation history)
     RUN_DIR/done.json                   written when the last chunk is finished
 
 Running again on an existing folder resumes from its last complete checkpoint (metrics written
@@ -140,13 +141,15 @@ class Run:
         chunk = self._jit(jax.vmap(trainer.chunk))
         ckpt = Checkpointer(self.run_dir / "checkpoints", max_to_keep=cfg.train.keep_checkpoints)
         start = ckpt.latest_step() or 0
+        history: list = []  # per chunk: the evaluation returns of every seed
         if start:
             template = jax.eval_shape(init, keys)
             if self.sharding is not None:
                 template = jax.tree_util.tree_map(
                     lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding),
                     template)
-            state, _ = ckpt.restore(start, like=template)
+            state, meta = ckpt.restore(start, like=template)
+            history = list(meta.get("eval_history", []))
         else:
             state = init(keys)
         seed_dirs = self._seed_dirs()
@@ -176,9 +179,11 @@ class Run:
                                          f"checkpoint: chunk {ckpt.latest_step()})")
                 self._log(c, epochs, evaluation, seed_dirs, writers, seconds)
                 final = evaluation["eval_return"]
+                history.append([float(x) for x in final])
                 if (c + 1) % cfg.train.checkpoint_every == 0 or c + 1 == trainer.num_chunks:
-                    ckpt.save(c + 1, state, metadata=dict(chunk=c + 1, epoch=int(
-                        (c + 1) * epochs_per_chunk), name=cfg.name))
+                    ckpt.save(c + 1, state, metadata=dict(
+                        chunk=c + 1, epoch=int((c + 1) * epochs_per_chunk), name=cfg.name,
+                        eval_history=history))
                 if bar is not None:
                     bar.update(steps_per_chunk * self.seeds)
                     bar.set_postfix(eval=f"{np.mean(final):.1f}", chunk_s=f"{seconds:.1f}")

@@ -73,8 +73,9 @@ class Trainer:
     # ---------------------------------------------------------------------------- collection
     def _reset_batch(self, keys: jax.Array):
         """Reset a flat batch of environments (one key each)."""
-        state = jax.vmap(self.env.reset)(keys)
-        return BatchedEnv._with_info(state, last_obs=state.obs, first=jnp.ones_like(state.reward))
+        state = jax.vmap(self.env.reset)(keys)  # the info layout of BatchedEnv's states
+        return state.replace(info={**state.info, "last_obs": state.obs,
+                                   "first": jnp.ones_like(state.reward)})
 
     def _step_batch(self, state, action: jax.Array):
         """One agent step (action repeat, no auto-reset: finished envs stay frozen)."""
