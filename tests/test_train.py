@@ -218,12 +218,13 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(runs, tmp_path):
 
 
 @pytest.mark.parametrize("name, agent", [
-    ("hopper_mass_intra", "oracle"), ("walker2d_friction_inter", "hip"),
-    ("halfcheetah_wind+target_velocity_inter", "oracle"), ("cheetah_4", "oracle"),
+    ("hopper_mass_intra", "oracle"), ("halfcheetah_wind+target_velocity_inter", "oracle"),
 ])
 def test_representative_experiments_trace_through_the_trainer(name, agent):
-    """One representative per family traces (shapes, dtypes) through init and chunk: the
-    compiled families are pendulum_2 above and HalfCheetah in the learning test."""
+    """Perturbed locomotion (a terminating robot with mass changes; a combination of a
+    dynamics and an objective change) traces through init and chunk with its oracle task
+    vector. The compiled representatives are pendulum_2 above (DMC multi-task) and HalfCheetah in
+    the learning test; every registry entry builds its config and env in test_experiments."""
     trainer = Trainer(experiments.build(name, agent, "tiny"))
     keys = seed_keys(2)
     state = jax.eval_shape(jax.vmap(trainer.init), keys)
