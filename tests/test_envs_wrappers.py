@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_envs_locomotion import _limit_params
 
 from hip_jax import envs
 from hip_jax.envs.perturbations import FAMILIES
@@ -57,33 +58,12 @@ def test_action_repeat_sums_rewards_and_inter_values_differ_across_episodes(wrap
     np.testing.assert_array_equal(np.asarray(out.info["first"]), 0.0)
 
 
-def _limits(env):
-    """Env i puts one family at its range limits, the others nominal: wind -10 N on every
-    component, then +-10 N with random signs; joint -20 / +20 Nm, mass 0.1 / 2.5 on every body,
-    friction 0.1 / 3.9; target velocity -6 / +6 and a deactivated actuator (i % 6) throughout
-    (neither adds force). Limits are taken one family at a time and wind +10 N on every
-    component of every body is left out: such extremes (70 N up and forward on the 14 kg
-    HalfCheetah; 0.1 of every mass under 10 N per body) throw the robot into a spin that diverges
-    in float64 C MuJoCo too (its "unstable QACC" warning), which is physics, not a bug.
-    """
-    pert = env.perturbations
-    out = {f: np.repeat(np.asarray(v)[None], 8, 0) for f, v in pert.nominal().items()}
-    for i, f in enumerate(("wind", "wind", "joint", "joint", "mass", "mass", "friction",
-                           "friction")):
-        out[f][i] = pert.config.range(f)[i % 2]
-    out["wind"][1] = np.where(np.random.default_rng(0).integers(0, 2, out["wind"][1].shape),
-                              10.0, -10.0)
-    out["target_velocity"][:] = np.resize(pert.config.range("target_velocity"), 8)
-    out["actuator"][:] = np.eye(6)[np.arange(8) % 6]
-    return {f: jnp.asarray(v, jnp.float32) for f, v in out.items()}
-
-
 def test_limits_1000_steps_truncation_and_freeze(wrapped):
     """1000 environment steps at the range limits: no NaN; the values stay (inter); the episode
     lasts ceil(1000 / 3) = 334 agent steps, then the environments are frozen."""
     env, benv, reset, step = wrapped
     assert benv.episode_length == 334
-    params = _limits(env)
+    params = _limit_params(env)  # the same limits as the locomotion test
     state = reset(jax.random.PRNGKey(4)).replace(params=params)
     keys = jax.random.split(jax.random.PRNGKey(5), benv.episode_length + 1)
     for t, k in enumerate(keys[:-1]):
