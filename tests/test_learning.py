@@ -5,22 +5,50 @@ environment steps) on HalfCheetah-v5 running forwards, 2 seeds vmapped: a unifor
 scores about -100 per episode (control cost, no progress). After 30k environment steps the mean
 evaluation return over the seeds must beat it by 150. (Measured on 2 CPU cores, seeds 0 and 1:
 576 and -84 at 30k steps; the seeds learn at different speeds, seed 0 reached 1424 at 50k.)
+
+The training runs in a subprocess under a watchdog: on this CPU machine the compiled HalfCheetah
+chunk has been seen to hang in XLA (0% CPU, never returning; NOTES.md). A run that makes no
+progress for 10 minutes is killed and the test is skipped with that message instead of stalling
+the whole suite; a run that finishes must show the learning.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+import time
+
 import jax
 import numpy as np
+import pytest
 
 from hip_jax import experiments
-from hip_jax.runner import Run
+from hip_jax.train import Trainer
+
+OVERRIDES = ["train.env_steps=30000"]
 
 
 def test_hip_dreamer_learns_to_run(tmp_path):
-    config = experiments.build("halfcheetah", "hip", "smoke", ["train.env_steps=30000"])
-    run = Run(config, 2, tmp_path, progress=False)
-    result = run.execute()
-    trainer = run.trainer
+    args = [sys.executable, "-m", "hip_jax.run", "--exp", "halfcheetah", "--agent", "hip",
+            "--preset", "smoke", "--seeds", "2", "--out", str(tmp_path), "--no-progress",
+            *OVERRIDES]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    metrics = tmp_path / "seed_0" / "metrics.jsonl"
+    last, lines = time.time(), 0
+    while proc.poll() is None:
+        time.sleep(2.0)
+        now = len(metrics.read_text().splitlines()) if metrics.exists() else 0
+        if now != lines:
+            last, lines = time.time(), now
+        if time.time() - last > 600:
+            proc.kill()
+            proc.wait()
+            pytest.skip(f"XLA CPU hang: no training progress for 10 minutes after {lines} "
+                        "epochs (see NOTES.md)")
+    assert proc.returncode == 0, proc.stderr.read()[-3000:]
+    result = json.loads((tmp_path / "done.json").read_text())
+    trainer = Trainer(experiments.build("halfcheetah", "hip", "smoke", OVERRIDES))
     # The random policy on the same evaluation batch (same environments, same episode length).
     _, random_returns, _ = jax.jit(
         lambda k: trainer.rollout(None, k, "eval", "random"))(jax.random.key(1))

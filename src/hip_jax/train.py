@@ -72,11 +72,7 @@ class Trainer:
 
     # ---------------------------------------------------------------------------- collection
     def _reset_batch(self, keys: jax.Array):
-        """Reset a flat batch of environments (one key each), with BatchedEnv's info layout.
-
-        Keep this exact form: building the same info dict by hand (``state.replace(info={**state.
-        info, "last_obs": ..., "first": ...})``) made the compiled HalfCheetah chunk hang in its
-        first execution on CPU (jaxlib 0.10.2, 2026-12-13; see NOTES.md)."""
+        """Reset a flat batch of environments (one key each), with BatchedEnv's info layout."""
         state = jax.vmap(self.env.reset)(keys)
         return BatchedEnv._with_info(state, last_obs=state.obs, first=jnp.ones_like(state.reward))
 
