@@ -34,8 +34,10 @@ def prepare(config, seeds: int):
     keys = seed_keys(seeds)
     init = jax.jit(jax.vmap(trainer.init)).lower(keys)
     state = jax.eval_shape(jax.vmap(trainer.init), keys)
-    chunk = jax.jit(jax.vmap(trainer.chunk)).lower(state)
-    return dict(config=config, trainer=trainer, seeds=seeds, keys=keys, lowered=(init, chunk))
+    active = trainer.active_epochs(0)
+    chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None))).lower(state, active)
+    return dict(config=config, trainer=trainer, seeds=seeds, keys=keys, active=active,
+                lowered=(init, chunk))
 
 
 def compile_jobs(jobs: list, workers: int) -> None:
@@ -53,18 +55,18 @@ def measure(job: dict, chunks: int, warmup: int = 1) -> dict:
     init_s = time.perf_counter() - t0
     compiled = job["chunk"]
     for _ in range(warmup):
-        state, m = compiled(state)
+        state, m = compiled(state, job["active"])
         jax.block_until_ready(m)
     times = []
     for _ in range(chunks):
         t0 = time.perf_counter()
-        state, m = compiled(state)
+        state, m = compiled(state, job["active"])
         jax.block_until_ready(m)
         times.append(time.perf_counter() - t0)
     t = config.train
     sec = statistics.median(times)
-    epochs = t.eval_every
-    collect = epochs * t.num_envs * trainer.episode_steps * config.env.action_repeat
+    epochs = int(job["active"].sum())
+    collect = epochs * t.num_envs * trainer.epoch_steps * config.env.action_repeat
     evaluate = t.eval_episodes * trainer.episode_steps * config.env.action_repeat
     updates = epochs * t.train_steps * t.num_envs
     return dict(seeds=seeds, chunk_s=sec, init_s=init_s, compile_s=job["compile_s"],
@@ -108,7 +110,7 @@ def main(argv=None) -> int:
           f"{t.eval_every} epochs per chunk, batch {config.agent.batch_size}x"
           f"{config.agent.seq_len}, horizon {config.agent.horizon}\n")
     print("| agent | seeds | chunk s | env steps/s | updates/s (all seeds) | compile s "
-          "(chunk, init) | seed episodes s |")
+          "(chunk, init) | init (prefill) s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['agent']} | {r['seeds']} | {r['chunk_s']:.2f} | {r['env_steps_per_s']:,.0f} "

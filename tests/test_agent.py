@@ -248,3 +248,56 @@ def test_act(source):
     assert (not np.allclose(a_other, a_eval)) == (source == "oracle")
     with pytest.raises(ValueError, match="mode='greedy'"):
         agent.act(state, ps, obs, task, key, "greedy")
+
+
+def test_a_five_step_episode_feeds_no_padded_row_to_any_loss():
+    """A replay holding one 5-step episode (6 rows) and windows of L = 16 rows: the 10 padded
+    rows of every window start no imagined rollout that counts, enter neither the actor's nor
+    the critic's loss, and are no reconstruction target: garbage in them changes no loss and no
+    gradient, while the same garbage in a valid row does."""
+    cfg = tiny(task_source="inferred")
+    agent = Agent(cfg, OBS, A, K)
+    state = agent.init(jax.random.PRNGKey(0))
+    rng = np.random.default_rng(0)
+    rows = 6
+    ep = dict(obs=rng.normal(size=(1, rows, OBS)), action=np.tanh(rng.normal(size=(1, rows, A))),
+              reward=rng.normal(size=(1, rows)), terminal=np.zeros((1, rows)),
+              task=np.zeros((1, rows, K)))
+    ep["action"][:, 0] = ep["reward"][:, 0] = 0.0
+    ep = {k: jnp.asarray(v, jnp.float32) for k, v in ep.items()}
+    buf = replay.from_episodes(**ep, length=jnp.asarray([rows]), seq_len=cfg.seq_len)
+    batch = replay.sample(buf, jax.random.PRNGKey(1), cfg.batch_size, cfg.seq_len,
+                          cfg.context_size)
+    np.testing.assert_array_equal(batch.mask, np.broadcast_to(np.arange(cfg.seq_len) < rows,
+                                                              batch.mask.shape))
+    key = jax.random.PRNGKey(2)
+
+    @jax.jit
+    def losses(batch, noise_rows):
+        wm_loss, (post, task, _) = agent.world_model_loss(state.wm_params, batch, key)
+        # garbage posteriors (imagination starts) at the chosen rows
+        garbage = 3.0 * jax.random.normal(jax.random.PRNGKey(3), post.stoch.shape)
+        sel = noise_rows[None, :, None]
+        post = post.replace(stoch=jnp.where(sel, garbage, post.stoch),
+                            deter=jnp.where(sel, 1.0 + post.deter, post.deter))
+        post = jax.tree_util.tree_map(jax.lax.stop_gradient, post)
+        new, metrics = agent.behaviour_step(state, state.wm_params, post,
+                                            jax.lax.stop_gradient(task), key, batch.mask)
+        return (wm_loss, metrics["actor_loss"], metrics["value_loss"],
+                new.actor_params, new.critic_params)
+
+    pad = jnp.arange(cfg.seq_len) >= rows
+    base = losses(batch, jnp.zeros(cfg.seq_len, bool))
+    # garbage observations, rewards and states in the padded rows only
+    junk = batch.replace(obs=jnp.where(pad[None, :, None], 7.0, batch.obs),
+                         reward=jnp.where(pad[None], -9.0, batch.reward))
+    same = losses(junk, pad)
+    for a, b in zip(jax.tree_util.tree_leaves(base), jax.tree_util.tree_leaves(same),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    # the same garbage in the last valid row changes every loss
+    last = jnp.arange(cfg.seq_len) == rows - 1
+    junk_valid = batch.replace(obs=jnp.where(last[None, :, None], 7.0, batch.obs))
+    other = losses(junk_valid, last)
+    for i in range(3):
+        assert float(other[i]) != float(base[i])

@@ -40,7 +40,7 @@ def collect(env, key, n):
     _, (obs, act, rew, done, task, vx) = jax.lax.scan(
         step, s0, jax.random.split(act_key, STEPS_PER_EPISODE))
     cat = lambda first, rest: jnp.swapaxes(jnp.concatenate([first[None], rest], 0), 0, 1)
-    episodes = replay.Episodes(
+    episodes = dict(
         obs=cat(s0.obs, obs), action=cat(jnp.zeros_like(act[0]), act),
         reward=cat(jnp.zeros(n), rew), terminal=cat(jnp.zeros(n), done),
         task=cat(s0.info["task"], task), length=jnp.full((n,), ROWS, jnp.int32))
@@ -53,10 +53,10 @@ def data():
                     episode_length=STEPS_PER_EPISODE)
     n = TRAIN_EPISODES + TEST_EPISODES
     episodes, vx = jax.jit(lambda k: collect(env, k, n))(jax.random.PRNGKey(0))
-    split = lambda lo, hi: jax.tree_util.tree_map(lambda x: x[lo:hi], episodes)
-    size = (ROWS, env.observation_size, env.action_size, env.task_size)
-    train = replay.insert(replay.init(TRAIN_EPISODES, *size), split(0, TRAIN_EPISODES))
-    test = replay.insert(replay.init(TEST_EPISODES, *size), split(TRAIN_EPISODES, n))
+    seq_len = AgentConfig.preset("tiny").seq_len
+    split = lambda lo, hi: replay.from_episodes(
+        **{k: v[lo:hi] for k, v in episodes.items()}, seq_len=seq_len)
+    train, test = split(0, TRAIN_EPISODES), split(TRAIN_EPISODES, n)
     return env, train, test, np.asarray(vx[TRAIN_EPISODES:], np.float64)
 
 
@@ -93,7 +93,7 @@ def train_and_evaluate(source: str, env, train: replay.Buffer, test: replay.Buff
 @pytest.mark.slow
 def test_inferred_task_predicts_held_out_rewards_better_than_none(data):
     env, train, test, vx = data
-    targets = np.asarray(train.data.task[:, 0, 0])
+    targets = np.asarray(train.task[:, 0, 0])
     assert targets.min() >= TARGETS[0] and targets.max() <= TARGETS[1] and targets.std() > 2.0
     # The best a task-blind predictor can do, even knowing v_x exactly: the variance of
     # -|v_x - v_target| over the target prior, averaged over the held-out steps (float64).
@@ -110,44 +110,49 @@ def test_inferred_task_predicts_held_out_rewards_better_than_none(data):
 
 @pytest.mark.slow
 def test_continuation_model_learns_where_hopper_falls():
-    """Random-action Hopper episodes from the trainer's own rollout (terminal flags as stored in
-    the replay): after 300 world-model updates the continuation model ranks the held-out
-    terminal states below the living ones (AUC; a state-blind predictor has 0.5)."""
+    """Random-action Hopper steps from the trainer's own collection (auto-reset, terminal flags
+    as stored in the replay): after 300 world-model updates the continuation model ranks the
+    held-out terminal states below the living ones (AUC; a state-blind predictor has 0.5)."""
     agent_cfg = dataclasses.replace(AgentConfig.preset("tiny"), task_source="none",
                                     batch_size=16, model_lr=2e-3, pcont=True)
-    train_n, test_n = 64, 32
+    train_n, test_n, steps = 64, 32, 60
     config = Config(env=EnvConfig(name="hopper", action_repeat=1), agent=agent_cfg,
-                    train=TrainConfig(num_envs=train_n + test_n, episode_length=40))
+                    train=TrainConfig(num_envs=train_n, episode_length=40))
     trainer = Trainer(config)
     agent, env = trainer.agent, trainer.env
+    cfg = agent.cfg
+
+    def random_steps(key, n):
+        buf = replay.init(n, 2 * steps + 2, env.observation_size, env.action_size,
+                          env.task_size, cfg.seq_len)
+        col = trainer.new_collector(key, n)
+        buf = replay.begin(buf, trainer._first(col.env), jnp.ones((n,), bool))
+        return trainer.collect(None, buf, col, key, steps, "random")[0]
 
     @jax.jit
     def run(key):
-        init_key, roll_key, loop_key, eval_key = jax.random.split(key, 4)
+        init_key, train_key, test_key, loop_key, eval_key = jax.random.split(key, 5)
         state = agent.init(init_key)
-        episodes, _, _ = trainer.rollout(state, roll_key, "collect", "random")
-        part = lambda lo, hi: jax.tree_util.tree_map(lambda x: x[lo:hi], episodes)
-        size = (episodes.obs.shape[1], env.observation_size, env.action_size, env.task_size)
-        train = replay.insert(replay.init(train_n, *size), part(0, train_n))
+        train, test = random_steps(train_key, train_n), random_steps(test_key, test_n)
         state, losses = fit_world_model(agent, state, train, loop_key, 300, "pcont_loss")
-        test = part(train_n, train_n + test_n)  # whole held-out episodes, filtered from row 0
-        post, _ = observe(agent.model, state.wm_params, test.obs, test.action, None, eval_key)
+        batch = replay.sample(test, eval_key, 256, cfg.seq_len, cfg.context_size)
+        post, _ = observe(agent.model, state.wm_params, batch.obs, batch.action, None,
+                          eval_key)
         logits = agent.model.apply(state.wm_params, features(post), None,
                                    method=WorldModel.pcont_logits)
-        return test, jax.nn.sigmoid(logits), losses
+        return batch, jax.nn.sigmoid(logits), losses
 
-    test, prob, losses = run(jax.random.PRNGKey(0))
-    prob = np.asarray(prob)
-    rows = np.arange(prob.shape[1])[None] < np.asarray(test.length)[:, None]
-    terminal = np.asarray(test.terminal) > 0
-    alive = rows & ~terminal
-    assert 10 <= terminal.sum() <= test.length.shape[0]  # Hopper falls in most random episodes
-    last = np.asarray(test.length) - 1  # a terminal flag only on an episode's last row, and
-    assert terminal.sum() == terminal[np.arange(len(last)), last].sum()  # on every early end
-    assert np.all(terminal[np.arange(len(last)), last][last < prob.shape[1] - 1])
+    batch, prob, losses = run(jax.random.PRNGKey(0))
+    prob, valid = np.asarray(prob), np.asarray(batch.mask) > 0
+    terminal = (np.asarray(batch.terminal) > 0) & valid
+    alive = valid & ~terminal
+    assert terminal.sum() >= 10  # Hopper falls in most random episodes
+    # a terminal flag only on an episode's last valid row of the window
+    last = valid.sum(1) - 1
+    assert terminal.sum() == terminal[np.arange(len(last)), last].sum()
     auc = float(np.mean(prob[terminal][:, None] < prob[alive][None, :]))
     print(f"pcont AUC {auc:.3f}; mean at terminal {prob[terminal].mean():.3f}, "
           f"alive {prob[alive].mean():.3f}; loss {losses[:20].mean():.3f} -> "
           f"{losses[-20:].mean():.3f}")
-    assert auc > 0.85  # measured 0.92-0.97 over four keys
+    assert auc > 0.85  # measured 0.92-0.97 over four keys (episode replay, 2026-12-14)
     assert prob[terminal].mean() < prob[alive].mean() - 0.15 and prob[alive].mean() > 0.95

@@ -60,12 +60,12 @@ def test_attributes_match_dm_control(domain):
         assert env.task_size == (len(env.tasks) if name in BENCHMARKS else 0)
         assert env.episode_length == 1000 and abs(env.dt - denv.control_timestep()) < 1e-12
         assert env.n_sub_steps * env.mj_model.opt.timestep == pytest.approx(env.dt)
-        # TD-MPC2's walker model: motors on [-5, 5] with actions rescaled, only where used
-        widened = domain == "walker" and any(t not in ("stand", "walk", "run") for t in env.tasks)
-        lim = 5.0 if widened else 1.0
+        # TD-MPC2's walker model keeps dm_control's motors (ctrlrange -1 1, same gears), so no
+        # task of a multi-task benchmark acts with another torque (a hidden dynamics change)
         np.testing.assert_array_equal(
-            env.mj_model.actuator_ctrlrange, [[-lim, lim]] * env.action_size
+            env.mj_model.actuator_ctrlrange, [[-1.0, 1.0]] * env.action_size
         )
+        np.testing.assert_array_equal(np.asarray(env._action_scale), 1.0)
         assert not env.mj_model.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_ENERGY)
     assert dmc.make(name, episode_length=50).episode_length == 50
 

@@ -82,12 +82,13 @@ def _in_target(denv, qpos):
 
 
 def _reference_physics(domain, tdmpc2_walker):
-    """dm_control's physics; for TD-MPC2's walker tasks its XML with ctrlrange -5 5, as TD-MPC2."""
+    """dm_control's physics. TD-MPC2's stored walker model (``tdmpc2/envs/tasks/walker.xml``)
+    differs from dm_control's only in the floor's length (visual: planes are infinite), so its
+    tasks step with dm_control's physics as it is; its motors keep ``ctrlrange="-1 1"``."""
     mod = MODULES[domain]
     xml, assets = mod.get_model_and_assets()
     if tdmpc2_walker:
-        assert xml.count(b'ctrlrange="-1 1"') == 1
-        xml = xml.replace(b'ctrlrange="-1 1"', b'ctrlrange="-5 5"')
+        assert xml.count(b'ctrlrange="-1 1"') == 1  # the motors TD-MPC2's model keeps
     return mod.Physics.from_xml_string(xml, assets)
 
 
@@ -112,11 +113,11 @@ def test_one_step_matches_dm_control(sim):
         out = jax.device_get(step(s, jnp.asarray(actions[rows], jnp.float32)))
         for j, r in enumerate(rows):
             task = tasks[task_ids[j]]
-            scaled = domain == "walker" and task not in STANDARD[domain]
-            p = physics[scaled]
+            tdmpc2 = domain == "walker" and task not in STANDARD[domain]
+            p = physics[tdmpc2]
             set_state(p, qpos[r], qvel[r])
             p.data.qacc_warmstart[:] = warm[r]
-            p.set_control(actions[r] * (5.0 if scaled else 1.0))
+            p.set_control(actions[r])  # the same torque for every task
             p.step(env.n_sub_steps)  # as control.Environment.step
             ref_obs = flat(denv.task.get_observation(p))
             np.testing.assert_allclose(out.obs[j], ref_obs, atol=2e-3, rtol=1e-3, err_msg=task)

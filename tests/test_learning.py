@@ -51,8 +51,8 @@ def test_hip_dreamer_learns_to_run(tmp_path):
     result = json.loads((tmp_path / "done.json").read_text())
     trainer = Trainer(experiments.build("halfcheetah", "hip", "smoke", OVERRIDES))
     # The random policy on the same evaluation batch (same environments, same episode length).
-    _, random_returns, _ = jax.jit(
-        lambda k: trainer.rollout(None, k, "eval", "random"))(jax.random.key(1))
+    random_returns, _ = jax.jit(lambda k: trainer.run_episodes(
+        None, k, trainer.config.train.eval_episodes, "random"))(jax.random.key(1))
     random_return = float(np.mean(random_returns))
     final = float(np.mean(result["final_eval_return"]))
     assert random_return < 0.0

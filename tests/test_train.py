@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from hip_jax import experiments
-from hip_jax.runner import NonFiniteError, Run, first_nonfinite, seed_keys
+from hip_jax.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys
 from hip_jax.train import Trainer
 
 EXP = "pendulum_2"
@@ -48,23 +48,31 @@ def runs(tmp_path_factory):
 def test_every_agent_trains_and_logs_finite_metrics(runs, agent):
     folder, result, config = runs[agent]
     trainer = Trainer(config)
-    epochs = trainer.num_chunks * config.train.eval_every
-    per_epoch = config.train.num_envs * trainer.episode_steps * config.env.action_repeat
-    seed_steps = config.train.seed_episodes * trainer.episode_steps * config.env.action_repeat
+    t, r = config.train, config.env.action_repeat
+    # the budget in env steps: 80 random steps, then epochs of 2 envs x 40 steps up to 480;
+    # 5 epochs in chunks of 2, the last chunk stopping after its first epoch
+    assert (trainer.num_epochs, trainer.num_chunks, t.eval_every) == (5, 3, 2)
+    per_epoch = t.num_envs * trainer.epoch_steps * r
+    seed_steps = t.num_envs * trainer.prefill_steps * r
+    assert (per_epoch, seed_steps) == (80, 80) and seed_steps + 5 * per_epoch == t.env_steps
     assert len(result["final_eval_return"]) == SEEDS
     logs = [read(folder / f"seed_{s}" / "metrics.jsonl") for s in range(SEEDS)]
     for log in logs:
-        assert [r["epoch"] for r in log] == list(range(1, epochs + 1))
-        # Fixed-length episodes (pendulum never terminates): the step count is exact.
+        assert [r["epoch"] for r in log] == [1, 2, 3, 4, 5]
         assert [r["env_steps"] for r in log] == [seed_steps + per_epoch * (e + 1)
-                                                  for e in range(epochs)]
+                                                  for e in range(5)]
         for rec in log:
             for k, v in rec.items():
                 if isinstance(v, float):
                     assert math.isfinite(v), (k, rec["epoch"])
             assert rec["params_finite"] == 1.0
-            assert rec["eval_return"] is not None  # eval_every = 1 in the tiny preset
-        assert {"model_loss", "actor_loss", "value_loss", "kl", "train_return"} <= set(log[0])
+            # an evaluation at the end of every chunk (epochs 2, 4 and the partial chunk's 5)
+            assert (rec["eval_return"] is not None) == (rec["epoch"] in (2, 4, 5))
+            # pendulum's 40-step episodes fit one epoch: one ends in each of the 2 envs
+            assert rec["train_episodes"] == t.num_envs and rec["episode_length"] == 40.0
+        assert {"model_loss", "actor_loss", "value_loss", "kl", "train_return",
+                "eval_length"} <= set(log[0])
+        assert log[1]["eval_length"] == 40.0
     # Different seeds, different runs.
     assert [r["model_loss"] for r in logs[0]] != [r["model_loss"] for r in logs[1]]
     assert (folder / "config.json").exists() and (folder / "done.json").exists()
@@ -121,6 +129,17 @@ def test_run_folder_refuses_another_config(runs):
     other = experiments.apply_overrides(config, ["agent.model_lr=1e-3"])
     with pytest.raises(ValueError, match="different config"):
         Run(other, SEEDS, folder, progress=False).execute()
+
+
+def test_run_folder_of_the_old_format_is_refused(runs, tmp_path):
+    _, _, config = runs["oracle"]
+    (tmp_path / "config.json").write_text(json.dumps(
+        {"config": json.loads(json.dumps(config.to_dict())), "seeds": SEEDS}))
+    with pytest.raises(RunFolderError, match="older hip_jax .*format 1.* cannot be resumed"):
+        Run(config, SEEDS, tmp_path, progress=False).execute()
+    proc = cli("hip_jax.run", "--exp", EXP, "--preset", "tiny", "--seeds", str(SEEDS),
+               "--out", str(tmp_path), "--no-progress")
+    assert proc.returncode == 2 and "older hip_jax" in proc.stderr, proc.stderr[-2000:]
 
 
 def test_nonfinite_detection_names_quantity_seed_and_epoch():
@@ -231,4 +250,4 @@ def test_representative_experiments_trace_through_the_trainer(name, agent):
     state, metrics = jax.eval_shape(jax.vmap(trainer.chunk), state)
     assert metrics["eval"]["eval_return"].shape == (2,)
     assert metrics["epochs"]["model_loss"].shape == (2, trainer.config.train.eval_every)
-    assert state.buffer.data.task.shape[-1] == trainer.env.task_size > 0
+    assert state.buffer.task.shape[-1] == trainer.env.task_size > 0

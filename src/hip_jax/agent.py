@@ -10,9 +10,11 @@ Which ``l`` each network sees is decided here, in one place (:meth:`Agent.sequen
 - ``"oracle"``: the environment's true task vector of each step stands where ``l`` stands.
 
 Update (:meth:`Agent.update`): one world-model step on the negative ELBO (set encoder included),
-then one behaviour step from the B * L posterior states of that batch (stop-gradient into the
-world model; imagination uses the world-model parameters the posteriors came from, as Dreamer v1
-does), then the target critic update. Pure, jit- and vmap-able (``jax.vmap`` over seeds).
+then one behaviour step from the B * L posterior states of that batch, each weighted by the
+batch's mask so that no padded row (past the end of a short episode) starts an imagined
+rollout that counts (stop-gradient into the world model; imagination uses the world-model
+parameters the posteriors came from, as Dreamer v1 does), then the target critic update. Pure,
+jit- and vmap-able (``jax.vmap`` over seeds).
 
 Acting, per environment step, for a batch of environments:
 
@@ -214,14 +216,19 @@ class Agent:
         return state.replace(wm_params=wm_params, wm_opt=wm_opt), (post, task), metrics
 
     def behaviour_step(self, state: AgentState, wm_params, post: RSSMState,
-                       task: jax.Array | None, key: jax.Array):
-        """One actor and one critic step imagined from every posterior state, target update."""
+                       task: jax.Array | None, key: jax.Array, mask: jax.Array | None = None):
+        """One actor and one critic step imagined from every posterior state, target update.
+
+        ``mask`` ``[B, L]`` (the batch's): imagination starts at padded rows (past an episode's
+        end) carry weight 0 in both losses and in the metrics; ``None`` weights all equally.
+        """
         flat = lambda x: x.reshape((-1,) + x.shape[2:])
         start = jax.tree_util.tree_map(flat, post)
         task = None if task is None else flat(task)
+        start_mask = None if mask is None else flat(mask)
         loss_fn = lambda p: behavior.actor_loss(
             p, wm_params, state.target_params, start, task, key, cfg=self.cfg,
-            model=self.model, actor=self.actor, critic=self.critic)
+            model=self.model, actor=self.actor, critic=self.critic, start_mask=start_mask)
         (a_loss, aux), a_grads = jax.value_and_grad(loss_fn, has_aux=True)(state.actor_params)
         v_fn = lambda p: behavior.value_loss(p, aux, critic=self.critic)
         v_loss, v_grads = jax.value_and_grad(v_fn)(state.critic_params)
@@ -247,7 +254,8 @@ class Agent:
         state, (post, task), m_metrics = self.model_step(state, batch, model_key)
         post = jax.tree_util.tree_map(jax.lax.stop_gradient, post)
         task = None if task is None else jax.lax.stop_gradient(task)
-        state, b_metrics = self.behaviour_step(state, old_wm, post, task, behaviour_key)
+        state, b_metrics = self.behaviour_step(state, old_wm, post, task, behaviour_key,
+                                               batch.mask)
         metrics = {k: jnp.asarray(v, jnp.float32) for k, v in {**m_metrics, **b_metrics}.items()}
         return state, metrics
 

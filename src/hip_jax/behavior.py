@@ -58,19 +58,22 @@ class ActorAux(NamedTuple):
     feat: jax.Array  # [H - 1, N, F] imagined features the returns belong to
     task: jax.Array | None  # [H - 1, N, T] task input at those steps
     returns: jax.Array  # [H - 1, N]
-    weight: jax.Array  # [H - 1, N] cumulative discount
+    weight: jax.Array  # [H - 1, N] cumulative discount times the start's mask, normalised
     metrics: dict
 
 
 def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
                task: jax.Array | None, key: jax.Array, *, cfg: AgentConfig,
                model: WorldModel, actor: Actor, critic: ScalarHead,
+               start_mask: jax.Array | None = None,
                ) -> tuple[jax.Array, ActorAux]:
     """``-mean(cumulative discount * V_lambda)`` over an imagined rollout.
 
     World-model and target-critic parameters, the start states and ``l`` are stop-gradient: only
     ``actor_params`` receive gradient (the world model, set encoder included, is frozen during
-    behaviour learning). ``start`` and ``task`` are flat ``[N, ...]``.
+    behaviour learning). ``start`` and ``task`` are flat ``[N, ...]``. ``start_mask`` ``[N]``
+    (default all ones): the mean runs over the starts where it is 1 only, so padded rows of
+    short episodes neither start a rollout that counts nor enter the critic's loss.
     """
     wm_params, target_params, start = sg(wm_params), sg(target_params), sg(start)
     task = None if task is None else sg(task)
@@ -90,12 +93,21 @@ def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
         pcont = jnp.full_like(reward, cfg.discount)
     returns = lambda_returns(reward[:-1], value[:-1], pcont[:-1], value[-1], cfg.lambda_)
     weight = jnp.cumprod(jnp.concatenate([jnp.ones_like(pcont[:1]), pcont[:-2]], 0), 0)
-    weight = sg(weight)
+    n = returns.shape[1]
+    m = jnp.ones((n,), returns.dtype) if start_mask is None else start_mask.astype(returns.dtype)
+    # mean over the valid starts and the H - 1 steps: sum(w * m * R) / (H - 1) / sum(m)
+    share = m * (n / jnp.maximum(jnp.sum(m), 1.0))  # exactly 1 for all when all are valid
+    weight = sg(weight * share[None])
     loss = -jnp.mean(weight * returns)
     tasks = None if traj.tasks is None else sg(traj.tasks[:-1])
+
+    def masked(x):  # mean over steps and valid starts
+        x = x.reshape(x.shape[:2] + (-1,)).mean(-1)
+        return jnp.mean(x * share[None])
+
     metrics = dict(
-        imag_reward=jnp.mean(reward), imag_return=jnp.mean(returns),
-        imag_action_abs=jnp.mean(jnp.abs(traj.actions)), imag_pcont=jnp.mean(pcont),
+        imag_reward=masked(reward), imag_return=masked(returns),
+        imag_action_abs=masked(jnp.abs(traj.actions)), imag_pcont=masked(pcont),
     )
     return loss, ActorAux(sg(feat[:-1]), tasks, sg(returns), weight, metrics)
 

@@ -233,7 +233,11 @@ class EnvConfig:
     schedule: ``"none"``, ``"inter"`` (resampled at every reset) or ``"intra"`` (also every
     ``period`` environment steps); ranges: ``((family, (low, high)), ...)`` overrides of the
     paper's ranges. The name and families are checked against the registry by ``envs.make``
-    when the trainer is built, before anything compiles.
+    when the trainer is built, before anything compiles. MuJoCo solver options, passed to
+    ``envs.make`` under the same names (``hip_jax.envs.solver``): solver_iterations,
+    ls_iterations (0 = the environment's default, ``envs.locomotion.SOLVER_DEFAULTS``; 100 and 50
+    are Gymnasium's exact setting), eulerdamp (False disables MuJoCo's implicit joint damping of
+    the Euler integrator: HalfCheetah only).
     """
 
     name: str = "halfcheetah"
@@ -242,6 +246,9 @@ class EnvConfig:
     period: int = 200
     ranges: tuple = ()
     action_repeat: int = 2
+    solver_iterations: int = 0
+    ls_iterations: int = 0
+    eulerdamp: bool = True
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -256,6 +263,14 @@ class EnvConfig:
                              f"{SCHEDULES}")
         _check_int("EnvConfig", "period", self.period, 1)
         _check_int("EnvConfig", "action_repeat", self.action_repeat, 1)
+        for name in ("solver_iterations", "ls_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"EnvConfig.{name}={value!r} is invalid: allowed an integer >= 1, "
+                                 "or 0 for the environment's default")
+        if not isinstance(self.eulerdamp, bool):
+            raise ValueError(f"EnvConfig.eulerdamp={self.eulerdamp!r} is invalid: allowed True "
+                             "(MuJoCo's default) or False")
         if isinstance(self.ranges, dict):
             object.__setattr__(self, "ranges", tuple(sorted(self.ranges.items())))
         ranges = []
@@ -275,36 +290,50 @@ class EnvConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """The schedule of Algorithm 1 (Appendix B.2) and the run's bookkeeping.
+    """The schedule of Algorithm 1 (Appendix B.2), counted in environment steps as in Dreamer v1,
+    and the run's bookkeeping.
 
-    num_envs: environments per seed (1 reproduces the paper); train_steps: C, gradient updates
-    per collected episode (each epoch does ``train_steps * num_envs`` so the train ratio stays the
-    paper's); seed_episodes: S random episodes first (rounded up to a multiple of num_envs);
-    env_steps: the budget of environment steps (action repeat included); eval_every: epochs
-    between evaluations (one compiled chunk); eval_episodes: X, run in parallel; context_warmup:
-    the first ``context_size`` steps of every episode use random actions (the paper's initial
-    context); episode_length: environment steps per episode, 0 = the environment's (1000);
-    replay_episodes: replay capacity in episodes, 0 = the whole budget; checkpoint_every: chunks
-    between checkpoints; keep_checkpoints: how many are kept.
+    An *epoch* is ``train_steps * num_envs`` updates, then ``epoch_steps`` environment steps of
+    collection in every environment (the environments are reset when their episode ends, so
+    episodes run on across epochs). With the defaults (1 environment, 100 updates per 1,000
+    steps) this is Dreamer v1's train ratio, whatever the length of the episodes.
+
+    num_envs: environments per seed (1 reproduces the paper). train_steps: C, gradient updates
+    per epoch and environment. epoch_steps: environment steps per environment per epoch, 0 =
+    the episode length. seed_steps: environment steps of uniformly random actions, all
+    environments together, before the first update (Dreamer v1's prefill: 5,000 = 5 episodes of
+    1,000). env_steps: the budget of environment steps (action repeat included, prefill
+    included); the run ends with the epoch that reaches it. eval_every: epochs between
+    evaluations (one compiled chunk). eval_episodes: X whole episodes, run in parallel, the
+    policy acting from the first step. context_warmup: the first ``context_size`` agent steps
+    of every *collected* episode use uniform random actions (the paper's "initial context
+    chunk collected using random actions"); off by default because robots that fall (Hopper,
+    Walker2d) end 96-99% of their episodes within those 20 random actions, so their collected
+    data would never show the policy at work; evaluation never takes random actions.
+    episode_length: environment steps per episode, 0 = the environment's (1,000).
+    replay_steps: replay capacity in rows (agent steps plus one row per episode start) per
+    environment, 0 = the whole run's. checkpoint_every: chunks between checkpoints;
+    keep_checkpoints: how many are kept.
     """
 
     num_envs: int = 1
     train_steps: int = 100
-    seed_episodes: int = 5
+    epoch_steps: int = 0
+    seed_steps: int = 5000
     env_steps: int = 1_000_000
     eval_every: int = 25
     eval_episodes: int = 10
-    context_warmup: bool = True
+    context_warmup: bool = False
     episode_length: int = 0
-    replay_episodes: int = 0
+    replay_steps: int = 0
     checkpoint_every: int = 1
     keep_checkpoints: int = 3
 
     def __post_init__(self):
-        for name in ("num_envs", "train_steps", "seed_episodes", "env_steps", "eval_every",
+        for name in ("num_envs", "train_steps", "seed_steps", "env_steps", "eval_every",
                      "eval_episodes", "checkpoint_every", "keep_checkpoints"):
             _check_int("TrainConfig", name, getattr(self, name), 1)
-        for name in ("episode_length", "replay_episodes"):
+        for name in ("epoch_steps", "episode_length", "replay_steps"):
             _check_int("TrainConfig", name, getattr(self, name), 0)
         if not isinstance(self.context_warmup, bool):
             raise ValueError(f"TrainConfig.context_warmup={self.context_warmup!r} is invalid: "
@@ -317,23 +346,36 @@ class TrainConfig:
         return self.episode_length or env_episode_length
 
     def episode_steps(self, env_episode_length: int, action_repeat: int) -> int:
-        """Agent steps per episode."""
-        return max(1, self.episode_env_steps(env_episode_length) // action_repeat)
+        """Agent steps of a whole (evaluation) episode."""
+        return -(-self.episode_env_steps(env_episode_length) // action_repeat)
+
+    def epoch_agent_steps(self, env_episode_length: int, action_repeat: int) -> int:
+        """Agent steps collected per environment in one epoch."""
+        env = self.epoch_steps or self.episode_env_steps(env_episode_length)
+        return -(-env // action_repeat)
+
+    def prefill_agent_steps(self, action_repeat: int) -> int:
+        """Agent steps of random actions per environment before training."""
+        return -(-self.seed_steps // (self.num_envs * action_repeat))
 
     def num_epochs(self, env_episode_length: int, action_repeat: int) -> int:
-        per_episode = self.episode_steps(env_episode_length, action_repeat) * action_repeat
-        seed = math.ceil(self.seed_episodes / self.num_envs) * self.num_envs * per_episode
-        return max(1, math.ceil((self.env_steps - seed) / (self.num_envs * per_episode)))
+        per_epoch = self.num_envs * self.epoch_agent_steps(env_episode_length,
+                                                           action_repeat) * action_repeat
+        seed = self.num_envs * self.prefill_agent_steps(action_repeat) * action_repeat
+        return max(1, math.ceil((self.env_steps - seed) / per_epoch))
 
     def num_chunks(self, env_episode_length: int, action_repeat: int) -> int:
         return math.ceil(self.num_epochs(env_episode_length, action_repeat) / self.eval_every)
 
     def replay_capacity(self, env_episode_length: int, action_repeat: int) -> int:
-        if self.replay_episodes:
-            return self.replay_episodes
-        epochs = self.num_chunks(env_episode_length, action_repeat) * self.eval_every
-        return math.ceil(self.seed_episodes / self.num_envs) * self.num_envs + \
-            epochs * self.num_envs
+        """Rows per environment: the whole run's agent steps, plus one row per episode start
+        for episodes averaging at least two agent steps (and the two forced starts)."""
+        if self.replay_steps:
+            return self.replay_steps
+        total = (self.prefill_agent_steps(action_repeat) + self.num_epochs(
+            env_episode_length, action_repeat) * self.epoch_agent_steps(env_episode_length,
+                                                                        action_repeat))
+        return total + -(-total // 2) + 2
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,9 +35,9 @@ _ENTRY_KEYS = {"description", "paper", "env", "perturbations", "schedule", "peri
 _PRESET_AGENT = {"paper": "paper", "smoke": "smoke", "tiny": "tiny"}
 _PRESET_TRAIN: dict[str, dict[str, Any]] = {
     "paper": {},
-    "smoke": dict(num_envs=4, train_steps=25, seed_episodes=4, env_steps=40_000, eval_every=2,
+    "smoke": dict(num_envs=4, train_steps=25, seed_steps=2_000, env_steps=40_000, eval_every=2,
                   eval_episodes=4, episode_length=500),
-    "tiny": dict(num_envs=2, train_steps=2, seed_episodes=2, env_steps=400, eval_every=1,
+    "tiny": dict(num_envs=2, train_steps=2, seed_steps=80, env_steps=480, eval_every=2,
                  eval_episodes=2, episode_length=40),
 }
 

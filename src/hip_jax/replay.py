@@ -1,19 +1,34 @@
-"""Episode replay: a ring buffer of whole episodes on the device, and its sequence sampler.
+"""Step replay: one ring buffer of agent steps per environment, with episode boundaries.
 
-Storage convention (Dreamer v1). An episode of T agent steps is stored as T + 1 rows:
+Algorithm 1 (Appendix B.2) draws sequences ``{(o, a, r, o')}_{t=k}^{k+L}`` with a random start k
+inside an episode, and for each the context of the N transitions before it. Collection runs
+for a fixed number of steps per epoch and resets environments whose episode ends (Dreamer v1),
+so episodes run on across epochs; the replay therefore stores *steps*, not whole episodes.
 
-- ``obs[t]``, t = 0..T: the observation after t agent steps (``obs[0]`` from the reset);
+Storage convention (Dreamer v1's, one row per observation). Environment e's rows, in the order
+written, are its episodes one after another; an episode of T agent steps is T + 1 rows:
+
+- ``obs[t]``: the observation after t agent steps of the episode (t = 0: the reset's);
 - ``action[t]``: the action taken just before ``obs[t]`` (zeros at t = 0);
 - ``reward[t]``: the reward received on arriving at ``obs[t]`` (0 at t = 0);
 - ``terminal[t]``: 1.0 where ``obs[t]`` is terminal (no bootstrap past it), else 0.0;
-- ``task[t]``: the oracle task vector the environment reports together with ``obs[t]``
-  (``State.info["task"]`` of the same environment state), i.e. the task in force when the
-  agent acts at ``obs[t]``; for a change inside step t it is the new task;
-- ``length``: the number of valid rows (T + 1 for a full episode, fewer when it terminated
-  early); rows past it are padding and never sampled as valid.
+- ``task[t]``: the oracle task vector in force when ``obs[t]`` and ``reward[t]`` were produced
+  (for a change at the end of step t, the old one; the new one is stored with the next row);
+- ``pos[t] = t``, ``episode`` (the episode's number in that environment) and ``row`` (the
+  row's number in that environment's stream, -1 where nothing was written yet).
 
 A transition of the context is ``(obs[t - 1], action[t], reward[t], obs[t])`` for t >= 1.
-All shapes are fixed, so :func:`insert` and :func:`sample` are jit- and vmap-safe.
+
+Window starts. A row k may start a training window of L rows when the L rows ``k..k+L-1`` lie in
+one episode (Dreamer v1's "windows that fit the episode", uniform over them), or when k is the
+first row of an episode that ended with fewer than L rows: that window keeps ``mask`` 0 past
+the episode's end, so falling robots (Hopper, Walker2d: 10-20 step episodes at first) still give
+data, and no masked row is ever a loss term (see :mod:`hip_jax.behavior`). The flags are kept
+up to date as rows are written (:func:`append`, :func:`begin`), so :func:`sample` is a uniform
+draw over them. Rows are overwritten oldest first once an environment's ``capacity`` is full;
+a context transition that was overwritten (or lies before the episode's start) is masked.
+
+All shapes are fixed, so every function here is jit- and vmap-safe.
 """
 
 from __future__ import annotations
@@ -26,41 +41,58 @@ from hip_jax.task_inference import Context
 
 
 @struct.dataclass
-class Episodes:
-    """A batch of E episodes of ``R = max_length`` rows each (see the module docstring)."""
+class Steps:
+    """One row per environment, leading axis E (see the storage convention)."""
 
-    obs: jax.Array  # [E, R, O]
-    action: jax.Array  # [E, R, A]
-    reward: jax.Array  # [E, R]
-    terminal: jax.Array  # [E, R]
-    task: jax.Array  # [E, R, K]
-    length: jax.Array  # [E] int32, valid rows
+    obs: jax.Array  # [E, O]
+    action: jax.Array  # [E, A]
+    reward: jax.Array  # [E]
+    terminal: jax.Array  # [E]
+    task: jax.Array  # [E, K]
 
 
 @struct.dataclass
 class Buffer:
-    """Ring buffer of ``capacity`` episodes; ``next_index`` is the slot written next and
-    ``num_filled`` the number of slots holding an episode."""
+    """E ring buffers of ``capacity`` rows each (every array ``[E, C, ...]``; counters ``[E]``).
 
-    data: Episodes  # leading axis: capacity
-    next_index: jax.Array  # int32 scalar
-    num_filled: jax.Array  # int32 scalar
+    ``count``: rows written so far; ``head_pos`` / ``head_episode``: position and episode number
+    of the last row written (``head_pos`` -1 before the first). ``start``: the rows that may
+    start a window of ``seq_len`` rows (module docstring).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    terminal: jax.Array
+    task: jax.Array
+    pos: jax.Array  # int32
+    episode: jax.Array  # int32
+    row: jax.Array  # int32, -1 = empty
+    start: jax.Array  # bool
+    count: jax.Array  # [E] int32
+    head_pos: jax.Array  # [E] int32
+    head_episode: jax.Array  # [E] int32
+    seq_len: int = struct.field(pytree_node=False)
+
+    @property
+    def num_envs(self) -> int:
+        return self.row.shape[-2]
 
     @property
     def capacity(self) -> int:
-        return self.data.length.shape[-1]
+        return self.row.shape[-1]
 
 
 @struct.dataclass
 class Batch:
     """B sequences of L rows and, for each, the N context transitions before its start.
 
-    ``mask[b, l]`` is 1.0 for rows inside the episode. The context is ordered oldest..newest; its
-    newest transition is the one that arrives at the sequence's first observation,
-    ``(obs[k-1], action[k], reward[k], obs[k])`` for a start at row k: at acting time, too, the
-    FIFO holds the transition into the current observation when ``l`` is inferred (the paper's
-    C_l = {t = k-N..k-1} in its indexing (o_t, a_t, r_t, o_{t+1})). Missing transitions (before
-    the episode start) have ``ctx_mask`` 0 and all-zero values.
+    ``mask[b, l]`` is 1.0 for rows inside the sequence's episode. The context is ordered
+    oldest..newest; its newest transition is the one that arrives at the sequence's first
+    observation, ``(obs[k-1], action[k], reward[k], obs[k])`` for a start at row k: at acting
+    time, too, the FIFO holds the transition into the current observation when ``l`` is inferred
+    (the paper's C_l = {t = k-N..k-1} in its indexing (o_t, a_t, r_t, o_{t+1})). Missing
+    transitions (before the episode start, or overwritten) have ``ctx_mask`` 0 and zero values.
     """
 
     obs: jax.Array  # [B, L, O]
@@ -81,80 +113,185 @@ class Batch:
                        self.ctx_mask)
 
 
-def _check_positive(**values: int) -> None:
+def _check_int(low: int, **values: int) -> None:
     for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"replay: {name}={value!r} is invalid: allowed an integer >= 1")
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"replay: {name}={value!r} is invalid: allowed an integer >= {low}")
 
 
-def init(capacity: int, max_length: int, obs_size: int, action_size: int,
-         task_size: int) -> Buffer:
-    """An empty buffer for ``capacity`` episodes of at most ``max_length`` rows (T + 1)."""
-    _check_positive(capacity=capacity, max_length=max_length, obs_size=obs_size,
-                    action_size=action_size)
-    if isinstance(task_size, bool) or not isinstance(task_size, int) or task_size < 0:
-        raise ValueError(f"replay: task_size={task_size!r} is invalid: allowed an integer >= 0")
-    c, r = capacity, max_length
-    f = jnp.float32
-    data = Episodes(
-        obs=jnp.zeros((c, r, obs_size), f), action=jnp.zeros((c, r, action_size), f),
-        reward=jnp.zeros((c, r), f), terminal=jnp.zeros((c, r), f),
-        task=jnp.zeros((c, r, task_size), f), length=jnp.zeros((c,), jnp.int32))
-    return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+_DATA = ("obs", "action", "reward", "terminal", "task")
 
 
-def insert(buffer: Buffer, episodes: Episodes) -> Buffer:
-    """Write E episodes into the next E slots, overwriting the oldest (jit-safe)."""
+def init(num_envs: int, capacity: int, obs_size: int, action_size: int, task_size: int,
+         seq_len: int) -> Buffer:
+    """Empty ring buffers of ``capacity`` rows for ``num_envs`` environments."""
+    _check_int(1, num_envs=num_envs, capacity=capacity, obs_size=obs_size,
+               action_size=action_size, seq_len=seq_len)
+    _check_int(0, task_size=task_size)
+    if capacity < seq_len:
+        raise ValueError(f"replay: capacity={capacity} is invalid: allowed >= seq_len "
+                         f"({seq_len})")
+    e, c, f, i = num_envs, capacity, jnp.float32, jnp.int32
+    return Buffer(
+        obs=jnp.zeros((e, c, obs_size), f), action=jnp.zeros((e, c, action_size), f),
+        reward=jnp.zeros((e, c), f), terminal=jnp.zeros((e, c), f),
+        task=jnp.zeros((e, c, task_size), f), pos=jnp.zeros((e, c), i),
+        episode=jnp.zeros((e, c), i), row=jnp.full((e, c), -1, i),
+        start=jnp.zeros((e, c), bool), count=jnp.zeros((e,), i),
+        head_pos=jnp.full((e,), -1, i), head_episode=jnp.full((e,), -1, i), seq_len=seq_len)
+
+
+def _check_steps(buffer: Buffer, steps: Steps, where: str) -> None:
+    for name in _DATA:
+        want = getattr(buffer, name).shape[2:]
+        got = getattr(steps, name).shape
+        if got != (buffer.num_envs,) + want:
+            raise ValueError(f"replay.{where}: steps.{name} has shape {got}, allowed "
+                             f"{(buffer.num_envs,) + want}")
+
+
+def _write(buffer: Buffer, steps: Steps, write: jax.Array, pos: jax.Array,
+           episode: jax.Array) -> Buffer:
+    """Write ``steps`` as the next row of every environment where ``write`` [E] is true."""
+    env = jnp.arange(buffer.num_envs)
+    phys = buffer.count % buffer.capacity
+    updates = {}
+    for name in _DATA:
+        old = getattr(buffer, name)
+        new = getattr(steps, name).astype(old.dtype)
+        w = write.reshape(write.shape + (1,) * (new.ndim - 1))
+        updates[name] = old.at[env, phys].set(jnp.where(w, new, old[env, phys]))
+    for name, value in (("pos", pos), ("episode", episode), ("row", buffer.count)):
+        old = getattr(buffer, name)
+        updates[name] = old.at[env, phys].set(jnp.where(write, value, old[env, phys]))
+    # the overwritten row's window start is gone
+    updates["start"] = buffer.start.at[env, phys].set(buffer.start[env, phys] & ~write)
+    return buffer.replace(
+        **updates, count=buffer.count + write.astype(jnp.int32),
+        head_pos=jnp.where(write, pos, buffer.head_pos),
+        head_episode=jnp.where(write, episode, buffer.head_episode))
+
+
+def _mark(buffer: Buffer, row: jax.Array, flag: jax.Array) -> Buffer:
+    """Set the start flag of logical row ``row`` [E] where ``flag`` and the row is still there."""
+    env = jnp.arange(buffer.num_envs)
+    phys = jnp.maximum(row, 0) % buffer.capacity
+    present = (row >= 0) & (buffer.row[env, phys] == row)
+    set_ = flag & present
+    return buffer.replace(start=buffer.start.at[env, phys].set(buffer.start[env, phys] | set_))
+
+
+def append(buffer: Buffer, steps: Steps, mask: jax.Array | None = None) -> Buffer:
+    """Write one agent step ``(obs, action, reward, terminal, task)`` per environment as the
+    next row of its current episode (call :func:`begin` first for a fresh buffer); only where
+    ``mask`` [E] is true, if given."""
+    _check_steps(buffer, steps, "append")
+    write = (jnp.ones((buffer.num_envs,), bool) if mask is None
+             else jnp.asarray(mask).astype(bool))
+    pos = buffer.head_pos + 1
+    buffer = _write(buffer, steps, write, pos, buffer.head_episode)
+    # the window of L rows ending here now fits its episode
+    length = buffer.seq_len
+    return _mark(buffer, buffer.count - length, write & (pos >= length - 1))
+
+
+def begin(buffer: Buffer, first: Steps, mask: jax.Array) -> Buffer:
+    """End the current episode of every environment where ``mask`` [E] is true and start a new
+    one whose first row (``pos`` 0) is ``first`` (a reset observation; action, reward and
+    terminal are stored as given, normally zeros). Other environments are left unchanged.
+
+    An ending episode with at least one transition but fewer than ``seq_len`` rows becomes a
+    (masked) window start at its first row.
+    """
+    _check_steps(buffer, first, "begin")
+    mask = jnp.asarray(mask).astype(bool)
+    short = mask & (buffer.head_pos >= 1) & (buffer.head_pos + 1 < buffer.seq_len)
+    buffer = _mark(buffer, buffer.count - 1 - buffer.head_pos, short)
+    buffer = _write(buffer, first, mask, jnp.zeros_like(buffer.head_pos),
+                    buffer.head_episode + 1)
+    if buffer.seq_len == 1:  # a window of one row fits at once
+        buffer = _mark(buffer, buffer.count - 1, mask)
+    return buffer
+
+
+def from_episodes(obs: jax.Array, action: jax.Array, reward: jax.Array, terminal: jax.Array,
+                  task: jax.Array, length: jax.Array, seq_len: int) -> Buffer:
+    """A buffer holding E recorded episodes, one per environment lane, in the storage
+    convention (``obs`` ``[E, T + 1, O]`` etc.; ``length`` [E]: valid rows, T + 1 for a full
+    episode; rows past it are ignored). Every episode is ended, so short ones are window
+    starts too. For offline data and tests."""
+    e, rows = obs.shape[:2]
+    buffer = init(e, max(rows + 1, seq_len), obs.shape[-1], action.shape[-1], task.shape[-1],
+                  seq_len)
+    at = lambda t: Steps(obs[:, t], action[:, t], reward[:, t], terminal[:, t], task[:, t])
+    buffer = begin(buffer, at(0), jnp.ones((e,), bool))
+    buffer = jax.lax.fori_loop(1, rows, lambda t, b: append(b, at(t), t < length), buffer)
+    return begin(buffer, at(0), jnp.ones((e,), bool))  # closes them (a dummy row each)
+
+
+def num_starts(buffer: Buffer) -> jax.Array:
+    """How many window starts the buffer holds (int32 scalar)."""
+    return jnp.sum(buffer.start.astype(jnp.int32))
+
+
+def window(buffer: Buffer, env: jax.Array, start: jax.Array, length: int, context: int,
+           valid: jax.Array | None = None) -> Batch:
+    """The windows of ``length`` rows starting at physical row ``start`` [B] of environment
+    ``env`` [B], with their contexts of ``context`` transitions (see :class:`Batch`).
+
+    ``valid`` [B] (default all): windows marked invalid come back all-masked zeros.
+    """
+    _check_int(1, length=length, context=context)
     cap = buffer.capacity
-    e = episodes.length.shape[-1]
-    if e > cap:
-        raise ValueError(f"replay.insert: {e} episodes exceed the capacity {cap}: allowed <= {cap}")
-    for name in ("obs", "action", "reward", "terminal", "task"):
-        want, got = getattr(buffer.data, name).shape[1:], getattr(episodes, name).shape[1:]
-        if want != got:
-            raise ValueError(
-                f"replay.insert: episodes.{name} has per-episode shape {got}, allowed {want}")
-    idx = (buffer.next_index + jnp.arange(e, dtype=jnp.int32)) % cap
-    data = jax.tree_util.tree_map(
-        lambda buf, new: buf.at[idx].set(new.astype(buf.dtype)), buffer.data, episodes)
-    return Buffer(data, (buffer.next_index + e) % cap, jnp.minimum(buffer.num_filled + e, cap))
+    if length > cap:
+        raise ValueError(f"replay.window: length={length} exceeds the capacity {cap}: "
+                         f"allowed <= {cap}")
+    b = env.shape[0]
+    valid = jnp.ones((b,), bool) if valid is None else valid
+    first_row = buffer.row[env, start]
+    ep = buffer.episode[env, start]
+    valid = valid & (first_row >= 0)
+
+    def rows_at(offsets):  # logical rows first_row + offsets -> (physical, present in episode)
+        logical = first_row[:, None] + offsets
+        phys = logical % cap
+        ok = (buffer.row[env[:, None], phys] == logical) & (
+            buffer.episode[env[:, None], phys] == ep[:, None]) & valid[:, None]
+        return phys, ok
+
+    def gather(field, phys, ok):
+        x = field[env[:, None], phys]
+        v = ok.reshape(ok.shape + (1,) * (x.ndim - 2))
+        return jnp.where(v, x, 0).astype(field.dtype)
+
+    t, ok = rows_at(jnp.arange(length))
+    c, cok = rows_at(jnp.arange(1 - context, 1))  # rows the context transitions arrive at
+    p, pok = rows_at(jnp.arange(-context, 0))  # their predecessors
+    cok = cok & pok & (buffer.pos[env[:, None], c] >= 1)
+    f = jnp.float32
+    return Batch(
+        obs=gather(buffer.obs, t, ok), action=gather(buffer.action, t, ok),
+        reward=gather(buffer.reward, t, ok), terminal=gather(buffer.terminal, t, ok),
+        task=gather(buffer.task, t, ok), mask=ok.astype(f),
+        ctx_obs=gather(buffer.obs, p, cok), ctx_action=gather(buffer.action, c, cok),
+        ctx_reward=gather(buffer.reward, c, cok), ctx_next_obs=gather(buffer.obs, c, cok),
+        ctx_mask=cok.astype(f))
 
 
 def sample(buffer: Buffer, key: jax.Array, batch: int, length: int, context: int) -> Batch:
-    """B sequences of L rows with uniform random starts, and their contexts of N transitions.
+    """B windows drawn uniformly over every window start of every environment, with contexts.
 
-    An episode is drawn uniformly among the filled slots, then a start row k uniformly among
-    those whose window of L rows fits the episode, ``k in [0, max(length_e - L, 0)]``
-    (Dreamer v1's sampler; the paper's "clipped to not exceed the episode length minus the
-    sequence length"). Windows never cross into another episode; an episode shorter than L gives
-    a window from row 0 with ``mask`` 0 past its end. Rows outside the episode are zeros.
-    Sampling an empty buffer returns all-masked zeros.
+    ``length`` must be the buffer's ``seq_len`` (the start flags are kept for it). A buffer
+    without any start gives all-masked zeros.
     """
-    _check_positive(batch=batch, length=length, context=context)
-    d = buffer.data
-    rows = d.obs.shape[1]
-    if length > rows:
-        raise ValueError(f"replay.sample: length={length} exceeds the stored rows {rows}: "
-                         f"allowed <= {rows}")
-    ep_key, start_key = jax.random.split(key)
-    ep = jax.random.randint(ep_key, (batch,), 0, jnp.maximum(buffer.num_filled, 1))
-    ep_len = jnp.where(buffer.num_filled > 0, d.length[ep], 0)
-    start = jax.random.randint(start_key, (batch,), 0, jnp.maximum(ep_len - length, 0) + 1)
-
-    def gather(field, t, valid):
-        x = field[ep[:, None], jnp.clip(t, 0, rows - 1)]
-        v = valid.reshape(valid.shape + (1,) * (x.ndim - 2))
-        return jnp.where(v, x, 0).astype(field.dtype)
-
-    t = start[:, None] + jnp.arange(length)
-    valid = t < ep_len[:, None]
-    c = start[:, None] + jnp.arange(1 - context, 1)  # rows of the context transitions
-    cvalid = (c >= 1) & (c < ep_len[:, None])
-    f = jnp.float32
-    return Batch(
-        obs=gather(d.obs, t, valid), action=gather(d.action, t, valid),
-        reward=gather(d.reward, t, valid), terminal=gather(d.terminal, t, valid),
-        task=gather(d.task, t, valid), mask=valid.astype(f),
-        ctx_obs=gather(d.obs, c - 1, cvalid), ctx_action=gather(d.action, c, cvalid),
-        ctx_reward=gather(d.reward, c, cvalid), ctx_next_obs=gather(d.obs, c, cvalid),
-        ctx_mask=cvalid.astype(f))
+    _check_int(1, batch=batch, length=length, context=context)
+    if length != buffer.seq_len:
+        raise ValueError(f"replay.sample: length={length} is invalid: allowed the buffer's "
+                         f"seq_len ({buffer.seq_len})")
+    flags = buffer.start.reshape(-1).astype(jnp.int32)
+    cum = jnp.cumsum(flags)
+    total = cum[-1]
+    draw = jax.random.randint(key, (batch,), 0, jnp.maximum(total, 1))
+    idx = jnp.clip(jnp.searchsorted(cum, draw, side="right"), 0, flags.shape[0] - 1)
+    env, start = idx // buffer.capacity, idx % buffer.capacity
+    return window(buffer, env, start, length, context, valid=jnp.broadcast_to(total > 0, (batch,)))

@@ -41,7 +41,13 @@ class NonFiniteError(RuntimeError):
 
 
 class RunFolderError(ValueError):
-    """The run folder holds another run (a different config or number of seeds)."""
+    """The run folder holds another run (a different config, number of seeds or format)."""
+
+
+# The run folder's format. 2: the step-counted protocol (replay of steps per environment,
+# environments and acting states in the checkpoint). Folders without a format are the
+# episode-based protocol of earlier versions, whose checkpoints and epochs mean something else.
+FOLDER_FORMAT = 2
 
 
 def seed_ids(seeds: int, offset: int = 0) -> np.ndarray:
@@ -140,6 +146,23 @@ class Run:
             return jax.jit(fn)
         return jax.jit(fn, in_shardings=self.sharding, out_shardings=self.sharding)
 
+    def _jit_chunk(self, fn):
+        """``fn(state, active)``: the state on the seed mesh, ``active`` replicated."""
+        if self.sharding is None:
+            return jax.jit(fn)
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        replicated = NamedSharding(self.sharding.mesh, PartitionSpec())
+        jitted = jax.jit(fn, in_shardings=(self.sharding, replicated),
+                         out_shardings=self.sharding)
+
+        def call(state, active):
+            host = np.asarray(active)
+            active = jax.make_array_from_callback(host.shape, replicated, lambda i: host[i])
+            return jitted(state, active)
+
+        return call
+
     def _seed_dirs(self):
         return [self.run_dir / f"seed_{self.offset + s}" for s in range(self.seeds)]
 
@@ -147,12 +170,18 @@ class Run:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         record = dict(config=json.loads(json.dumps(self.config.to_dict())), seeds=self.seeds,
                       offset=self.offset, jax=jax.__version__,
-                      device=jax.devices()[0].device_kind)
+                      device=jax.devices()[0].device_kind, format=FOLDER_FORMAT)
         path = self.run_dir / "config.json"
         if jax.process_index() != 0:  # process 0 checks and writes
             return
         if path.exists():
             old = json.loads(path.read_text())
+            if old.get("format") != FOLDER_FORMAT:
+                raise RunFolderError(
+                    f"run folder {self.run_dir} was written by an older hip_jax (format "
+                    f"{old.get('format', 1)}: whole episodes per epoch; this version counts "
+                    f"epochs in environment steps, format {FOLDER_FORMAT}): its checkpoints "
+                    "cannot be resumed. Choose another --out or delete the folder")
             if old.get("config") != record["config"] or old.get("seeds") != self.seeds:
                 raise RunFolderError(f"run folder {self.run_dir} holds a different config or "
                                      "seed count: choose another --out or delete it")
@@ -190,7 +219,7 @@ class Run:
         if self.sharding is not None:
             ids = jax.make_array_from_callback(ids.shape, self.sharding, lambda i: ids[i])
         init = self._jit(lambda i: jax.vmap(trainer.init)(keys_of(i)))
-        chunk = self._jit(jax.vmap(trainer.chunk))
+        chunk = self._jit_chunk(jax.vmap(trainer.chunk, in_axes=(0, None)))
         ckpt = Checkpointer(self.run_dir / "checkpoints", max_to_keep=cfg.train.keep_checkpoints)
         start = ckpt.latest_step() or 0
         history: list = []  # per chunk: the evaluation returns of every seed
@@ -211,20 +240,22 @@ class Run:
             d.mkdir(parents=True, exist_ok=True)
             self._truncate_metrics(d / "metrics.jsonl", start * epochs_per_chunk)
         writers = _tensorboard(seed_dirs) if main else []
-        steps_per_chunk = (epochs_per_chunk * cfg.train.num_envs * trainer.episode_steps
-                           * cfg.env.action_repeat)
-        bar = _progress(self.progress and main, trainer.num_chunks * steps_per_chunk * self.seeds,
-                        start * steps_per_chunk * self.seeds, f"{cfg.name}")
+        steps_per_epoch = cfg.train.num_envs * trainer.epoch_steps * cfg.env.action_repeat
+        done_epochs = min(start * epochs_per_chunk, trainer.num_epochs)
+        bar = _progress(self.progress and main, trainer.num_epochs * steps_per_epoch * self.seeds,
+                        done_epochs * steps_per_epoch * self.seeds, f"{cfg.name}")
         final = None
         try:
             for c in range(start, trainer.num_chunks):
                 if max_chunks is not None and c - start >= max_chunks:
                     return None
                 t0 = time.perf_counter()
-                state, metrics = chunk(state)
+                active = np.asarray(trainer.active_epochs(c))
+                state, metrics = chunk(state, active)
                 metrics = _to_host(metrics, f"{self.run_dir}/chunk_{c}")
                 seconds = time.perf_counter() - t0
-                epochs = {k: np.asarray(v) for k, v in metrics["epochs"].items()}
+                n_active = int(active.sum())  # the last chunk stops at the budget
+                epochs = {k: np.asarray(v)[:, :n_active] for k, v in metrics["epochs"].items()}
                 evaluation = {k: np.asarray(v) for k, v in metrics["eval"].items()}
                 problem = first_nonfinite(epochs, c * epochs_per_chunk)
                 if problem:
@@ -236,10 +267,10 @@ class Run:
                 history.append([float(x) for x in final])
                 if (c + 1) % cfg.train.checkpoint_every == 0 or c + 1 == trainer.num_chunks:
                     ckpt.save(c + 1, state, metadata=dict(
-                        chunk=c + 1, epoch=int((c + 1) * epochs_per_chunk), name=cfg.name,
-                        eval_history=history))
+                        chunk=c + 1, epoch=min((c + 1) * epochs_per_chunk, trainer.num_epochs),
+                        name=cfg.name, eval_history=history))
                 if bar is not None:
-                    bar.update(steps_per_chunk * self.seeds)
+                    bar.update(n_active * steps_per_epoch * self.seeds)
                     bar.set_postfix(eval=f"{np.mean(final):.1f}", chunk_s=f"{seconds:.1f}")
             ckpt.wait()
         finally:
@@ -257,17 +288,19 @@ class Run:
         return result
 
     def _log(self, c, epochs, evaluation, seed_dirs, writers, seconds):
-        k_epochs = self.config.train.eval_every
+        per_chunk = self.config.train.eval_every
+        k_epochs = next(iter(epochs.values())).shape[1]  # fewer in a last, partial chunk
         for s, d in enumerate(seed_dirs):
             lines = []
             for e in range(k_epochs):
-                epoch = c * k_epochs + e + 1
+                epoch = c * per_chunk + e + 1
                 rec = {"epoch": epoch, "chunk": c + 1}
                 rec.update({k: _py(v[s, e]) for k, v in epochs.items()})
+                if rec.get("train_episodes") == 0:  # no episode ended in this epoch
+                    rec["train_return"] = rec["episode_length"] = None
                 last = e == k_epochs - 1
-                rec["eval_return"] = _py(evaluation["eval_return"][s]) if last else None
-                rec["eval_return_std"] = (_py(evaluation["eval_return_std"][s])
-                                          if last else None)
+                for k in ("eval_return", "eval_return_std", "eval_length"):
+                    rec[k] = _py(evaluation[k][s]) if last and k in evaluation else None
                 if last:
                     rec["chunk_seconds"] = seconds
                 lines.append(json.dumps(rec))

@@ -1,37 +1,56 @@
 """The end-to-end jitted trainer: Algorithm 1 of the paper (Appendix B.2), on the accelerator.
 
 ``make_train(config)`` returns a pure ``train(key) -> (TrainState, metrics)`` that can be jitted and
-vmapped over seeds. Inside, everything is one program:
+vmapped over seeds; :class:`Trainer` exposes its pieces, which the host loop
+(:mod:`hip_jax.runner`) drives chunk by chunk. Budget and train ratio are counted in environment
+steps, as Dreamer v1 counts them:
 
-1. **Prefill** (line 1): ``seed_episodes`` episodes of uniformly random actions fill the replay.
+1. **Prefill** (line 1): ``seed_steps`` environment steps of uniformly random actions fill the
+   replay; then every environment starts a fresh episode for the agent.
 2. **Epochs** (lines 3-37), ``eval_every`` of them per *chunk* in a ``lax.scan``:
-   ``train_steps * num_envs`` updates (world model, then behaviour; the train ratio of the paper,
-   ``train_steps`` updates per collected episode, whatever the number of environments), then one
-   episode per environment collected with the exploring policy. During collection the context
-   FIFO is updated and ``l`` re-inferred at every step; the first ``context_size`` steps of an
-   episode use random actions (the paper's initial context); actions are repeated
-   ``action_repeat`` times (rewards summed).
-3. **Evaluation** (lines 39-43) at the end of every chunk: ``eval_episodes`` episodes in parallel
-   with the posterior mean of ``l`` and no exploration noise.
+   ``train_steps * num_envs`` updates (world model, then behaviour), then ``epoch_steps``
+   environment steps in every environment with the exploring policy. Environments whose episode
+   ends are reset at once (each with new perturbation values), so episodes run on across
+   epochs: environment states, acting states (RSSM filter and context FIFO) and running returns
+   are part of the :class:`TrainState`. During collection the context FIFO is updated and ``l``
+   re-inferred at every step; actions are repeated ``action_repeat`` times (rewards summed).
+   With ``context_warmup`` the first ``context_size`` steps of each collected episode are
+   random (the paper's initial context). The training return and episode length of an epoch
+   are those of the episodes that ended in it.
+3. **Evaluation** (lines 39-43) at the end of every chunk: ``eval_episodes`` whole episodes in
+   parallel with the posterior mean of ``l`` and no exploration noise, the policy acting from
+   the first step (``l`` from the masked, at first empty, context: the prior).
 
-The host sees the run only in chunks (:class:`Trainer.chunk` returns per-epoch scalars); logging,
-progress, checkpoints and the non-finite check happen between chunks (:mod:`hip_jax.run`).
-For the physics, seeds x environments run on one flat batch axis (:mod:`hip_jax.batching`).
+The run stops with the epoch that reaches ``env_steps``: :meth:`Trainer.chunk` takes a static-
+shape ``active`` mask over its epochs and skips the inactive ones under a ``lax.cond`` (the last
+chunk needs no program of its own). For the physics, seeds x environments run on one flat batch
+axis (:mod:`hip_jax.batching`).
 """
 
 from __future__ import annotations
-
-import math
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from hip_jax import envs, replay
-from hip_jax.agent import Agent, AgentState
+from hip_jax.agent import Agent, AgentState, PolicyState
 from hip_jax.batching import flat_vmap
 from hip_jax.config import Config
+from hip_jax.envs.base import State
 from hip_jax.envs.wrappers import BatchedEnv
+
+MODES = ("random", "explore", "eval")
+
+
+@struct.dataclass
+class Collector:
+    """The acting side of collection, carried across epochs (leading axis: environments)."""
+
+    env: State  # the environments (BatchedEnv's info entries included)
+    policy: PolicyState  # RSSM filter state, previous action and context FIFO
+    ret: jax.Array  # [E] return of the running episode so far
+    length: jax.Array  # [E] int32 agent steps of the running episode so far
 
 
 @struct.dataclass
@@ -40,6 +59,7 @@ class TrainState:
 
     agent: AgentState
     buffer: replay.Buffer
+    collector: Collector
     key: jax.Array
     epoch: jax.Array  # int32: epochs done
     env_steps: jax.Array  # int32: environment steps taken (action repeat included)
@@ -60,104 +80,154 @@ class Trainer:
         options = dict(e.ranges)
         if e.perturbations or e.schedule != "none":
             options.update(perturbations=e.perturbations, schedule=e.schedule, period=e.period)
-        self.env = envs.make(e.name, **options)
-        self.episode_steps = t.episode_steps(self.env.episode_length, e.action_repeat)
-        self.agent = Agent(config.agent, self.env.observation_size, self.env.action_size,
-                           self.env.task_size)
+        env = envs.make(e.name, **options)
+        episode = t.episode_env_steps(env.episode_length)  # validates episode_length
+        if episode != env.episode_length:
+            env = envs.make(e.name, episode_length=episode, **options)
+        self.env = env
+        r = e.action_repeat
+        self.episode_steps = t.episode_steps(env.episode_length, r)  # evaluation episodes
+        self.epoch_steps = t.epoch_agent_steps(env.episode_length, r)  # per env and epoch
+        self.prefill_steps = t.prefill_agent_steps(r)
+        self.num_epochs = t.num_epochs(env.episode_length, r)
+        self.num_chunks = t.num_chunks(env.episode_length, r)
+        self.capacity = t.replay_capacity(env.episode_length, r)
+        if self.capacity < config.agent.seq_len:
+            raise ValueError(f"TrainConfig.replay_steps={t.replay_steps} is invalid: allowed 0 "
+                             f"or at least agent.seq_len ({config.agent.seq_len})")
+        self.agent = Agent(config.agent, env.observation_size, env.action_size, env.task_size)
         # Physics on one flat batch axis even when the trainer is vmapped over seeds.
-        self._reset = flat_vmap(self._reset_batch)
-        self._step = flat_vmap(self._step_batch)
-        self.prefill_rounds = math.ceil(t.seed_episodes / t.num_envs)
-        self.num_chunks = t.num_chunks(self.env.episode_length, e.action_repeat)
+        self._benvs: dict = {}
+        self._reset = flat_vmap(lambda keys: self._benv(keys.shape[0], True).reset_keys(keys))
+        self._step = flat_vmap(lambda s, a: self._benv(a.shape[0], True).step(s, a))
+        self._step_frozen = flat_vmap(lambda s, a: self._benv(a.shape[0], False).step(s, a))
+
+    def _benv(self, num: int, auto_reset: bool) -> BatchedEnv:
+        """The batched wrapper for ``num`` environments, built once per size."""
+        key = (num, auto_reset)
+        if key not in self._benvs:
+            self._benvs[key] = BatchedEnv(self.env, num, self.config.env.action_repeat,
+                                          auto_reset=auto_reset)
+        return self._benvs[key]
+
+    def active_epochs(self, chunk: int) -> jax.Array:
+        """The ``active`` mask of chunk ``chunk``: its epochs that are within the budget."""
+        k = self.config.train.eval_every
+        return jnp.arange(chunk * k, (chunk + 1) * k) < self.num_epochs
 
     # ---------------------------------------------------------------------------- collection
-    def _reset_batch(self, keys: jax.Array):
-        """Reset a flat batch of environments (one key each), with BatchedEnv's info layout."""
-        state = jax.vmap(self.env.reset)(keys)
-        return BatchedEnv._with_info(state, last_obs=state.obs, first=jnp.ones_like(state.reward))
+    def _first(self, env: State) -> replay.Steps:
+        """Replay rows of the first observations of fresh episodes."""
+        n = env.obs.shape[0]
+        return replay.Steps(obs=env.obs, action=jnp.zeros((n, self.env.action_size)),
+                            reward=jnp.zeros((n,)), terminal=jnp.zeros((n,)),
+                            task=env.info["task"])
 
-    def _step_batch(self, state, action: jax.Array):
-        """One agent step (action repeat, no auto-reset: finished envs stay frozen)."""
-        benv = BatchedEnv(self.env, action.shape[0], self.config.env.action_repeat,
-                          auto_reset=False)
-        return benv.step(state, action)
+    def new_collector(self, key: jax.Array, num: int | None = None) -> Collector:
+        """Fresh episodes in ``num`` (default ``num_envs``) collecting environments, with empty
+        acting states."""
+        n = self.config.train.num_envs if num is None else num
+        env = self._reset(jax.random.split(key, n))
+        return Collector(env, self.agent.init_policy_state(n), jnp.zeros((n,)),
+                         jnp.zeros((n,), jnp.int32))
 
-    def rollout(self, agent_state: AgentState, key: jax.Array, which: str, mode: str):
-        """One episode in every environment of ``which`` ("collect" or "eval").
+    def collect(self, agent_state: AgentState | None, buffer: replay.Buffer,
+                collector: Collector, key: jax.Array, steps: int, mode: str):
+        """``steps`` agent steps in every collecting environment, written into the replay.
 
-        ``mode``: "random" (uniform actions), "explore" or "eval" (see :meth:`Agent.act`).
-        Returns the episodes in the replay's storage convention and the undiscounted returns.
+        ``mode``: "random" (uniform actions; ``agent_state`` may be None) or "explore". Returns
+        ``(buffer, collector, stats)`` with the number, summed return and summed length (agent
+        steps) of the episodes that ended.
         """
-        cfg = self.config
-        num = cfg.train.num_envs if which == "collect" else cfg.train.eval_episodes
+        if mode not in ("random", "explore"):
+            raise ValueError(f"collect: mode={mode!r} is invalid: allowed 'random' or 'explore'")
+        cfg, agent = self.config, self.agent
         warmup = cfg.agent.context_size if cfg.train.context_warmup else 0
-        agent, a_size = self.agent, self.env.action_size
-        reset_key, loop_key = jax.random.split(key)
-        env_state = self._reset(jax.random.split(reset_key, num))
-        policy_state = agent.init_policy_state(num)
+        a_size = self.env.action_size
 
-        def step(carry, t):
-            env_state, ps, alive, key = carry
-            key, act_key, rand_key = jax.random.split(key, 3)
-            obs, task = env_state.obs, env_state.info["task"]
-            random_action = jax.random.uniform(rand_key, (num, a_size), minval=-1.0, maxval=1.0)
+        def step(carry, k):
+            buffer, col = carry
+            act_key, rand_key = jax.random.split(k)
+            env, ps = col.env, col.policy
+            n = env.obs.shape[0]
+            random_action = jax.random.uniform(rand_key, (n, a_size), minval=-1.0, maxval=1.0)
             if mode == "random":
                 action = random_action
             else:
-                ps, action = agent.act(agent_state, ps, obs, task, act_key, mode)
-                action = jnp.where(t < warmup, random_action, action)
-                ps = ps.replace(prev_action=action)
-            nxt = self._step(env_state, action)
-            if mode != "random":
-                ps = agent.observe_transition(ps, obs, action, nxt.reward, nxt.obs)
-            row = dict(obs=nxt.obs, action=action, reward=nxt.reward * alive,
-                       terminal=nxt.done * alive, task=nxt.info["task"])
-            new_alive = alive * (1.0 - nxt.done)
-            return (nxt, ps, new_alive, key), (row, alive)
+                ps, action = agent.act(agent_state, ps, env.obs, env.info["task"], act_key,
+                                       "explore")
+                if warmup:
+                    action = jnp.where((col.length < warmup)[:, None], random_action, action)
+                    ps = ps.replace(prev_action=action)
+            nxt = self._step(env, action)
+            last_obs = nxt.info["last_obs"]
+            ended = nxt.info["first"] > 0  # the episode ended; nxt already holds the next one
+            buffer = replay.append(buffer, replay.Steps(
+                obs=last_obs, action=action, reward=nxt.reward, terminal=nxt.done,
+                task=nxt.info["step_task"]))
+            buffer = replay.begin(buffer, self._first(nxt), ended)
+            ps = agent.observe_transition(ps, env.obs, action, nxt.reward, last_obs)
+            ps = agent.reset_policy_state(ps, ended)
+            ret, length = col.ret + nxt.reward, col.length + 1
+            stats = (ended.sum(), jnp.sum(jnp.where(ended, ret, 0.0)),
+                     jnp.sum(jnp.where(ended, length, 0)))
+            col = Collector(nxt, ps, jnp.where(ended, 0.0, ret), jnp.where(ended, 0, length))
+            return (buffer, col), stats
 
-        init = (env_state, policy_state, jnp.ones((num,), jnp.float32), loop_key)
-        _, (rows, alive) = jax.lax.scan(step, init, jnp.arange(self.episode_steps))
-        first = dict(obs=env_state.obs, action=jnp.zeros((num, a_size)),
-                     reward=jnp.zeros((num,)), terminal=jnp.zeros((num,)),
-                     task=env_state.info["task"])
-        # [T, E, ...] -> [E, T + 1, ...], zeroing rows after termination.
-        alive_rows = jnp.concatenate([jnp.ones((1, num)), alive], 0).T  # [E, T+1]
+        (buffer, collector), (count, ret, length) = jax.lax.scan(
+            step, (buffer, collector), jax.random.split(key, steps))
+        return buffer, collector, dict(episodes=count.sum(), ret=ret.sum(), length=length.sum())
 
-        def stack(name):
-            x = jnp.concatenate([first[name][None], rows[name]], 0).swapaxes(0, 1)
-            return x * alive_rows.reshape(alive_rows.shape + (1,) * (x.ndim - 2))
+    def run_episodes(self, agent_state: AgentState | None, key: jax.Array, num: int,
+                     mode: str = "eval"):
+        """``num`` whole episodes in parallel (no auto-reset), the policy acting from the first
+        step: ``(returns [num], lengths [num] in agent steps)``. ``mode``: "eval" (posterior
+        mean of ``l``, no noise), "explore" or "random" (``agent_state`` may then be None)."""
+        if mode not in MODES:
+            raise ValueError(f"run_episodes: mode={mode!r} is invalid: allowed one of {MODES}")
+        agent, a_size = self.agent, self.env.action_size
+        reset_key, loop_key = jax.random.split(key)
+        env = self._reset(jax.random.split(reset_key, num))
+        ps = agent.init_policy_state(num)
 
-        length = alive_rows.sum(1).astype(jnp.int32)
-        episodes = replay.Episodes(obs=stack("obs"), action=stack("action"),
-                                   reward=stack("reward"), terminal=stack("terminal"),
-                                   task=stack("task"), length=length)
-        returns = episodes.reward.sum(1)
-        env_steps = (length - 1).sum() * cfg.env.action_repeat
-        return episodes, returns, env_steps
+        def step(carry, k):
+            env, ps, alive = carry
+            act_key, rand_key = jax.random.split(k)
+            if mode == "random":
+                action = jax.random.uniform(rand_key, (num, a_size), minval=-1.0, maxval=1.0)
+            else:
+                ps, action = agent.act(agent_state, ps, env.obs, env.info["task"], act_key, mode)
+            nxt = self._step_frozen(env, action)
+            ps = agent.observe_transition(ps, env.obs, action, nxt.reward, nxt.obs)
+            reward = nxt.reward * alive
+            ended = (nxt.done > 0) | (nxt.truncated > 0) | (nxt.info["nan"] > 0)
+            alive_next = alive * (1.0 - ended.astype(alive.dtype))
+            return (nxt, ps, alive_next), (reward, alive)
+
+        init = (env, ps, jnp.ones((num,), jnp.float32))
+        _, (rewards, alive) = jax.lax.scan(step, init,
+                                           jax.random.split(loop_key, self.episode_steps))
+        return rewards.sum(0), alive.sum(0)
 
     # ---------------------------------------------------------------------------- the loop
     def init(self, key: jax.Array) -> TrainState:
-        """Fresh parameters and a replay prefilled with random episodes (Algorithm 1, line 1)."""
+        """Fresh parameters and a replay prefilled with random steps (Algorithm 1, line 1)."""
         cfg = self.config
-        agent_key, prefill_key, key = jax.random.split(key, 3)
+        agent_key, env_key, prefill_key, fresh_key, key = jax.random.split(key, 5)
         agent_state = self.agent.init(agent_key)
-        buffer = replay.init(cfg.train.replay_capacity(self.env.episode_length,
-                                                       cfg.env.action_repeat),
-                             self.episode_steps + 1, self.env.observation_size,
-                             self.env.action_size, self.env.task_size)
-
-        def prefill(carry, k):
-            buffer, steps = carry
-            episodes, _, n = self.rollout(agent_state, k, "collect", "random")
-            return (replay.insert(buffer, episodes), steps + n), None
-
-        (buffer, steps), _ = jax.lax.scan(
-            prefill, (buffer, jnp.zeros((), jnp.int32)),
-            jax.random.split(prefill_key, self.prefill_rounds))
-        return TrainState(agent_state, buffer, key, jnp.zeros((), jnp.int32), steps)
+        n = cfg.train.num_envs
+        buffer = replay.init(n, self.capacity, self.env.observation_size,
+                             self.env.action_size, self.env.task_size, cfg.agent.seq_len)
+        col = self.new_collector(env_key)
+        buffer = replay.begin(buffer, self._first(col.env), jnp.ones((n,), bool))
+        buffer, _, _ = self.collect(None, buffer, col, prefill_key, self.prefill_steps, "random")
+        col = self.new_collector(fresh_key)  # the agent starts on fresh episodes
+        buffer = replay.begin(buffer, self._first(col.env), jnp.ones((n,), bool))
+        steps = jnp.asarray(n * self.prefill_steps * cfg.env.action_repeat, jnp.int32)
+        return TrainState(agent_state, buffer, col, key, jnp.zeros((), jnp.int32), steps)
 
     def epoch(self, ts: TrainState) -> tuple[TrainState, dict]:
-        """C updates, then one collected episode per environment (Algorithm 1, lines 4-37)."""
+        """C updates, then ``epoch_steps`` collected steps per environment (lines 4-37)."""
         cfg, a = self.config, self.config.agent
         key, update_key, collect_key = jax.random.split(ts.key, 3)
 
@@ -170,25 +240,38 @@ class Trainer:
         agent_state, metrics = jax.lax.scan(update, ts.agent,
                                             jax.random.split(update_key, n_updates))
         metrics = jax.tree_util.tree_map(jnp.mean, metrics)
-        episodes, returns, steps = self.rollout(agent_state, collect_key, "collect", "explore")
-        buffer = replay.insert(ts.buffer, episodes)
-        env_steps = ts.env_steps + steps
-        metrics.update(train_return=returns.mean(), env_steps=env_steps,
-                       episode_length=episodes.length.mean().astype(jnp.float32) - 1.0,
-                       params_finite=_finite((agent_state.wm_params, agent_state.actor_params,
-                                              agent_state.critic_params)).astype(jnp.float32))
-        ts = TrainState(agent_state, buffer, key, ts.epoch + 1, env_steps)
+        buffer, col, stats = self.collect(agent_state, ts.buffer, ts.collector, collect_key,
+                                          self.epoch_steps, "explore")
+        r = cfg.env.action_repeat
+        env_steps = ts.env_steps + cfg.train.num_envs * self.epoch_steps * r
+        done = jnp.maximum(stats["episodes"], 1).astype(jnp.float32)
+        metrics.update(
+            env_steps=env_steps, train_episodes=stats["episodes"].astype(jnp.float32),
+            train_return=stats["ret"] / done,
+            episode_length=stats["length"].astype(jnp.float32) * r / done,
+            replay_starts=replay.num_starts(buffer).astype(jnp.float32),
+            params_finite=_finite((agent_state.wm_params, agent_state.actor_params,
+                                   agent_state.critic_params)).astype(jnp.float32))
+        ts = TrainState(agent_state, buffer, col, key, ts.epoch + 1, env_steps)
         return ts, metrics
 
     def evaluate(self, ts: TrainState, key: jax.Array) -> dict:
-        """Mean undiscounted return of ``eval_episodes`` episodes, ``l`` = posterior mean."""
-        _, returns, _ = self.rollout(ts.agent, key, "eval", "eval")
-        return dict(eval_return=returns.mean(), eval_return_std=returns.std())
+        """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes."""
+        returns, lengths = self.run_episodes(ts.agent, key, self.config.train.eval_episodes)
+        return dict(eval_return=returns.mean(), eval_return_std=returns.std(),
+                    eval_length=lengths.mean() * self.config.env.action_repeat)
 
-    def chunk(self, ts: TrainState) -> tuple[TrainState, dict]:
-        """``eval_every`` epochs, then one evaluation: metrics with a leading epoch axis."""
-        ts, metrics = jax.lax.scan(lambda s, _: self.epoch(s), ts, None,
-                                   length=self.config.train.eval_every)
+    def chunk(self, ts: TrainState, active: jax.Array | None = None) -> tuple[TrainState, dict]:
+        """``eval_every`` epochs (those where ``active`` [eval_every] is false are skipped and
+        report zeros), then one evaluation: metrics with a leading epoch axis."""
+        k = self.config.train.eval_every
+        active = jnp.ones((k,), bool) if active is None else active
+        shapes = jax.eval_shape(self.epoch, ts)[1]
+
+        def skip(s):
+            return s, jax.tree_util.tree_map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
+        ts, metrics = jax.lax.scan(lambda s, a: jax.lax.cond(a, self.epoch, skip, s), ts, active)
         key, eval_key = jax.random.split(ts.key)
         ts = ts.replace(key=key)
         evaluation = self.evaluate(ts, eval_key)
@@ -198,13 +281,15 @@ class Trainer:
 def make_train(config: Config):
     """``train(key) -> (TrainState, metrics)``: the whole run as one pure function.
 
-    ``metrics["epochs"]`` has leading axes ``[chunks, eval_every]``; ``metrics["eval"]``
-    ``[chunks]``. Jit it, and vmap it over seeds: ``jax.jit(jax.vmap(train))(keys)``.
+    ``metrics["epochs"]`` has leading axes ``[chunks, eval_every]`` (epochs past the budget are
+    zeros); ``metrics["eval"]`` ``[chunks]``. Jit it, and vmap it over seeds:
+    ``jax.jit(jax.vmap(train))(keys)``.
     """
     trainer = Trainer(config)
+    active = jnp.stack([trainer.active_epochs(c) for c in range(trainer.num_chunks)])
 
     def train(key: jax.Array):
         ts = trainer.init(key)
-        return jax.lax.scan(lambda s, _: trainer.chunk(s), ts, None, length=trainer.num_chunks)
+        return jax.lax.scan(trainer.chunk, ts, active)
 
     return train

@@ -257,9 +257,9 @@ class TaskSpec:
     Attributes:
       reward: features dict -> float reward in [0, 1].
       source: ``"dm_control"`` or ``"tdmpc2"`` (whose model changes then apply, see dmc_domains).
-      action_scale: multiplies the [-1, 1] action into ``ctrl``. TD-MPC2's walker model widens the
-        motors' ctrlrange to [-5, 5] and its action wrapper rescales [-1, 1] onto it, so its walker
-        tasks act with 5x the torque of dm_control's.
+      action_scale: multiplies the [-1, 1] action into ``ctrl`` (1 for every task here:
+        TD-MPC2's stored walker model, ``tdmpc2/envs/tasks/walker.xml``, keeps dm_control's
+        ``<motor ctrlrange="-1 1">`` and gears, so its tasks act with dm_control's torque).
       p_in_target: ball-in-cup only: probability that the reset puts the ball inside the cup
         (TD-MPC2's spin: 0.9; dm_control's catch: 0, any collision-free position).
     """
@@ -271,7 +271,7 @@ class TaskSpec:
 
 
 _DM, _TD = "dm_control", "tdmpc2"
-_WALKER_TD = dict(source=_TD, action_scale=5.0)
+_WALKER_TD = dict(source=_TD)
 
 TASKS: dict[str, dict[str, TaskSpec]] = {
     "cheetah": {

@@ -11,11 +11,14 @@ repeat, its later repeats are skipped (the state is kept, nothing more is added 
 R = 2).
 
 The returned state describes the agent step just taken: ``reward`` (the sum), ``done``,
-``truncated`` and ``info["nan"]`` belong to that transition, and ``info["last_obs"]`` is its final
-observation. With ``auto_reset=True`` every finished environment is then reset at once, alone,
-with its own key (new perturbation values, new reset noise): ``obs``, ``data``, ``params``,
-``step`` and ``info["task"]`` are those of the new episode and ``info["first"]`` is 1 (the other
-``info`` entries still describe the transition). A trainer
+``truncated`` and ``info["nan"]`` belong to that transition, ``info["last_obs"]`` is its final
+observation and ``info["step_task"]`` the oracle task vector in force when that observation and
+reward were produced (the one of its last environment step; ``info["task"]`` is the one in force
+from now on, which differs after an intra-episode change at the end of the step). With
+``auto_reset=True`` every finished environment is then reset at once, alone, with its own key
+(new perturbation values, new reset noise): ``obs``, ``data``, ``params``, ``step`` and
+``info["task"]`` are those of the new episode and ``info["first"]`` is 1 (the other ``info``
+entries still describe the transition). A trainer
 stores the transition ``(obs_t, a_t, reward, info["last_obs"], done)`` and starts a new episode
 where ``info["first"]`` is 1; without a reset ``last_obs == obs``. ``reset`` returns states with
 ``info["first"] = 1``.
@@ -40,7 +43,7 @@ import numpy as np
 
 from hip_jax.envs.base import State
 
-WRAPPER_INFO = ("last_obs", "first")
+WRAPPER_INFO = ("last_obs", "first", "step_task")
 
 
 def _finished(state: State) -> jax.Array:
@@ -102,25 +105,32 @@ class BatchedEnv:
 
     def reset(self, key: jax.Array) -> State:
         """Resets every environment, each with its own key; leaves ``[*batch_shape, ...]``."""
-        states = jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+        return self._unflat(self.reset_keys(jax.random.split(key, self.num_envs)))
+
+    def reset_keys(self, keys: jax.Array) -> State:
+        """Resets one environment per key of ``keys`` ``[n]`` (any n: a flat batch), with the
+        wrapper's ``info`` entries (``first`` 1, ``last_obs`` and ``step_task`` of the reset)."""
+        states = jax.vmap(self.env.reset)(keys)
         first = jnp.ones_like(states.reward)
-        return self._unflat(self._with_info(states, last_obs=states.obs, first=first))
+        return self._with_info(states, last_obs=states.obs, first=first,
+                               step_task=states.info["task"])
 
     def _repeat(self, state: State, action: jax.Array) -> State:
         """One agent step of one environment: R environment steps, frozen once finished."""
         fin0 = jnp.zeros((), bool) if self.auto_reset else _finished(state)
 
         def body(carry, _):
-            st, total, fin = carry
+            st, total, fin, used = carry
+            used = jnp.where(fin, used, st.info["task"])  # in force during this substep
             nxt = self.env.step(st, action)
             st = _where(fin, st, nxt)
             total = total + jnp.where(fin, 0.0, nxt.reward).astype(total.dtype)
-            return (st, total, fin | _finished(st)), None
+            return (st, total, fin | _finished(st), used), None
 
         total0 = jnp.zeros_like(state.reward)
-        (state, total, _), _ = jax.lax.scan(
-            body, (state, total0, fin0), None, length=self.action_repeat)
-        return state.replace(reward=total)
+        (state, total, _, used), _ = jax.lax.scan(
+            body, (state, total0, fin0, state.info["task"]), None, length=self.action_repeat)
+        return self._with_info(state.replace(reward=total), step_task=used)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One agent step of every environment (see the module docstring for the outputs)."""
@@ -139,14 +149,16 @@ class BatchedEnv:
                 fresh = jax.vmap(self.env.reset)(keys[:, 1])
                 return _where(finished, fresh, st)
 
-            new = jax.lax.cond(jnp.any(finished), reset_finished, lambda st: st, out)
+            core = self._with_info(out)  # the env's own info entries, as a reset has them
+            new = jax.lax.cond(jnp.any(finished), reset_finished, lambda st: st, core)
             info = {**out.info, "task": new.info["task"]}  # the rest describes the transition
             new = new.replace(reward=out.reward, done=out.done, truncated=out.truncated,
                               info=info)
             first = finished.astype(out.reward.dtype)
         else:
             new, first = out, jnp.zeros_like(out.reward)
-        return self._unflat(self._with_info(new, last_obs=last_obs, first=first))
+        return self._unflat(self._with_info(new, last_obs=last_obs, first=first,
+                                            step_task=out.info["step_task"]))
 
 
 def wrap(env, num_envs, action_repeat: int = 1, auto_reset: bool = True) -> BatchedEnv:
