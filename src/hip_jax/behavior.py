@@ -8,6 +8,8 @@ the dynamics; the critic v(s, l) regresses them (0.5 squared error, same weights
 critic follows the critic softly (tau) or by a hard copy every K updates (Appendix B.3). The
 discount of each imagined step is the constant ``discount``, or with ``pcont=True`` (Dreamer v1's
 option) the continuation model's mean, so that predicted terminations end the returns.
+Actor and critic compute in ``cfg.compute_dtype`` (their outputs, and so the returns and the
+losses, are float32); ``cfg.unroll`` unrolls the imagination and lambda-return scans.
 """
 
 from __future__ import annotations
@@ -18,18 +20,19 @@ import jax
 import jax.numpy as jnp
 
 from hip_jax.config import AgentConfig
-from hip_jax.networks import Actor, ScalarHead, tanh_normal_sample
+from hip_jax.networks import Actor, ScalarHead, compute_dtype, tanh_normal_sample
 from hip_jax.rssm import RSSMState, WorldModel, features, imagine
 
 sg = jax.lax.stop_gradient
 
 
 def lambda_returns(reward: jax.Array, value: jax.Array, discount: jax.Array,
-                   bootstrap: jax.Array, lambda_: float) -> jax.Array:
+                   bootstrap: jax.Array, lambda_: float, unroll: int = 1) -> jax.Array:
     """TD(lambda) returns, time-major ``[T, ...]`` (Dreamer v1 ``lambda_return``).
 
     ``R_t = r_t + d_t * ((1 - lambda) * v_{t+1} + lambda * R_{t+1})`` with ``v_T = R_T =
     bootstrap``; ``value[t]`` is v(s_t), ``discount[t]`` the discount from step t to t + 1.
+    ``unroll``: the ``lax.scan``'s unroll factor (same result).
     """
     next_value = jnp.concatenate([value[1:], bootstrap[None]], 0)
     inputs = reward + discount * next_value * (1.0 - lambda_)
@@ -39,17 +42,17 @@ def lambda_returns(reward: jax.Array, value: jax.Array, discount: jax.Array,
         agg = inp + disc * lambda_ * agg
         return agg, agg
 
-    _, returns = jax.lax.scan(step, bootstrap, (inputs, discount), reverse=True)
+    _, returns = jax.lax.scan(step, bootstrap, (inputs, discount), reverse=True, unroll=unroll)
     return returns
 
 
 def make_actor(cfg: AgentConfig, action_size: int) -> Actor:
     return Actor(action_size, cfg.actor_layers, cfg.units, cfg.actor_init_std,
-                 cfg.actor_mean_scale, cfg.actor_min_std)
+                 cfg.actor_mean_scale, cfg.actor_min_std, compute_dtype(cfg.compute_dtype))
 
 
 def make_critic(cfg: AgentConfig) -> ScalarHead:
-    return ScalarHead(cfg.value_layers, cfg.units)
+    return ScalarHead(cfg.value_layers, cfg.units, compute_dtype(cfg.compute_dtype))
 
 
 class ActorAux(NamedTuple):
@@ -91,7 +94,8 @@ def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
                                            method=WorldModel.pcont_logits))
     else:
         pcont = jnp.full_like(reward, cfg.discount)
-    returns = lambda_returns(reward[:-1], value[:-1], pcont[:-1], value[-1], cfg.lambda_)
+    returns = lambda_returns(reward[:-1], value[:-1], pcont[:-1], value[-1], cfg.lambda_,
+                             cfg.unroll)
     weight = jnp.cumprod(jnp.concatenate([jnp.ones_like(pcont[:1]), pcont[:-2]], 0), 0)
     n = returns.shape[1]
     m = jnp.ones((n,), returns.dtype) if start_mask is None else start_mask.astype(returns.dtype)

@@ -21,6 +21,7 @@ from typing import Any
 TASK_SOURCES = ("inferred", "none", "oracle")
 CONTEXT_PADDINGS = ("mask", "zeros")
 TARGET_UPDATES = ("soft", "hard")
+COMPUTE_DTYPES = ("float32", "bfloat16")
 
 
 def _fail(name: str, value: Any, allowed: str) -> None:
@@ -66,6 +67,15 @@ class AgentConfig:
     ``discount``, so returns stop at predicted terminations (Hopper, Walker2d fall over).
 
     Data: ``batch_size`` sequences of ``seq_len`` steps per update.
+
+    Speed (neither changes the algorithm; bfloat16 changes its rounding): ``compute_dtype``
+    ``"float32"`` (default) or ``"bfloat16"``, DreamerV3's mixed precision: every dense layer
+    (MLPs, heads, RSSM cell, GRU, set encoder) computes in bfloat16 with float32 parameters,
+    while optimiser states, gradients, losses, log-probabilities, KLs, lambda-returns, the task
+    aggregation, stds and the RSSM state stay float32 (``hip_jax.networks``); no loss scaling.
+    ``unroll`` (>= 1, default 1): the unroll factor of the
+    ``lax.scan`` of filtering (``rssm.observe``), imagination (``rssm.imagine``) and the
+    lambda-returns, so that XLA can fuse several steps (same results to float tolerance).
     """
 
     # Task inference.
@@ -121,6 +131,9 @@ class AgentConfig:
     # Data.
     batch_size: int = 50
     seq_len: int = 50
+    # Speed.
+    compute_dtype: str = "float32"
+    unroll: int = 1
 
     def __post_init__(self):
         if self.task_source not in TASK_SOURCES:
@@ -129,10 +142,12 @@ class AgentConfig:
             _fail("context_padding", self.context_padding, f"one of {CONTEXT_PADDINGS}")
         if self.target_update not in TARGET_UPDATES:
             _fail("target_update", self.target_update, f"one of {TARGET_UPDATES}")
+        if self.compute_dtype not in COMPUTE_DTYPES:
+            _fail("compute_dtype", self.compute_dtype, f"one of {COMPUTE_DTYPES}")
         positive_ints = (
             "latent_task_size", "set_encoder_units", "context_size", "deter_size", "stoch_size",
             "hidden_size", "encoder_units", "decoder_units", "units", "horizon",
-            "target_period", "batch_size", "seq_len",
+            "target_period", "batch_size", "seq_len", "unroll",
         )
         for name in positive_ints:
             value = getattr(self, name)

@@ -5,12 +5,21 @@ Neither ``distrax`` nor TensorFlow Probability is a dependency: the diagonal-Gau
 tanh-Normal formulas used by the HiP-RSSM and the actor are written out here (and tested against
 closed forms). All networks are MLPs with ELU activations, as Dreamer v1 uses for proprioceptive
 inputs.
+
+Mixed precision (``AgentConfig.compute_dtype="bfloat16"``) follows DreamerV3's recipe (Hafner
+et al. 2023, "Mastering Diverse Domains through World Models"; its code's ``compute_dtype:
+bfloat16``): parameters stay float32 and every dense layer casts its inputs and parameters to
+bfloat16 for the matmul (``nn.Dense(dtype=bfloat16, param_dtype=float32)``); the outputs that
+parameterise a distribution or enter a loss are cast back to float32 (:func:`to_float32`), so
+softplus / std, log-probabilities, KLs, returns, losses, gradients and optimiser states are
+float32. No loss scaling: bfloat16 has float32's exponent range. ``dtype=None`` (the float32
+default) builds exactly the layers of a plain ``nn.Dense`` and adds no cast.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import flax.linen as nn
 import jax
@@ -18,6 +27,26 @@ import jax.numpy as jnp
 import optax
 
 LOG_2PI = math.log(2.0 * math.pi)
+
+COMPUTE_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}
+
+
+def compute_dtype(name: str):
+    """The flax ``dtype`` of an ``AgentConfig.compute_dtype``: ``None`` (flax's default,
+    float32 here) for ``"float32"``, ``jnp.bfloat16`` for ``"bfloat16"``."""
+    return COMPUTE_DTYPES[name]
+
+
+def dense(features: int, dtype=None, **kwargs) -> nn.Dense:
+    """``nn.Dense`` computing in ``dtype`` with float32 parameters (``None``: flax's default)."""
+    if dtype is None:
+        return nn.Dense(features, **kwargs)
+    return nn.Dense(features, dtype=dtype, param_dtype=jnp.float32, **kwargs)
+
+
+def to_float32(x: jax.Array, dtype=None) -> jax.Array:
+    """``x`` cast to float32 after a layer computing in ``dtype`` (unchanged for ``None``)."""
+    return x if dtype is None else x.astype(jnp.float32)
 
 
 def concat_task(x: jax.Array, task: jax.Array | None) -> jax.Array:
@@ -33,18 +62,24 @@ def concat_task(x: jax.Array, task: jax.Array | None) -> jax.Array:
 
 
 class MLP(nn.Module):
-    """``layers`` Dense+ELU layers of ``units``, then a linear layer of ``out`` (if given)."""
+    """``layers`` Dense+ELU layers of ``units``, then a linear layer of ``out`` (if given).
+
+    ``dtype``: the compute dtype of the layers (``None``: float32). The ``out`` layer's result
+    is cast back to float32 (it feeds a distribution or a loss); without ``out`` the features
+    stay in ``dtype`` (the observation embedding, consumed by more dense layers).
+    """
 
     layers: int
     units: int
     out: int | None = None
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for _ in range(self.layers):
-            x = nn.elu(nn.Dense(self.units)(x))
+            x = nn.elu(dense(self.units, self.dtype)(x))
         if self.out is not None:
-            x = nn.Dense(self.out)(x)
+            x = to_float32(dense(self.out, self.dtype)(x), self.dtype)
         return x
 
 
@@ -61,10 +96,12 @@ class Actor(nn.Module):
     init_std: float = 5.0
     mean_scale: float = 5.0
     min_std: float = 1e-4
+    dtype: Any = None  # compute dtype of the MLP; mean and std are float32
 
     @nn.compact
     def __call__(self, feat: jax.Array, task: jax.Array | None) -> tuple[jax.Array, jax.Array]:
-        x = MLP(self.layers, self.units, 2 * self.action_size)(concat_task(feat, task))
+        x = MLP(self.layers, self.units, 2 * self.action_size, self.dtype)(
+            concat_task(feat, task))
         mean, raw_std = jnp.split(x, 2, -1)
         raw_init_std = math.log(math.expm1(self.init_std))
         mean = self.mean_scale * jnp.tanh(mean / self.mean_scale)
@@ -77,10 +114,11 @@ class ScalarHead(nn.Module):
 
     layers: int
     units: int
+    dtype: Any = None  # compute dtype of the MLP; the output is float32
 
     @nn.compact
     def __call__(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
-        return MLP(self.layers, self.units, 1)(concat_task(feat, task))[..., 0]
+        return MLP(self.layers, self.units, 1, self.dtype)(concat_task(feat, task))[..., 0]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -13,6 +13,12 @@ when ``task_source="inferred"``, so it is trained end to end through the ELBO (e
 Observation encoder and decoder are ELU MLPs (proprioceptive inputs). Stochastic std is
 ``softplus(x) + min_std``.
 
+Precision and fusion (``AgentConfig.compute_dtype``, ``unroll``): with ``"bfloat16"`` every
+dense layer of the cell, the GRU, encoder, decoder and heads computes in bfloat16 with float32
+parameters (:mod:`hip_jax.networks`); the distribution layers' outputs are cast to float32
+before the softplus, and the state carried from step to step (mean, std, sample, GRU state) is
+float32. ``unroll`` is passed to the ``lax.scan`` of :func:`observe` and :func:`imagine`.
+
 Data convention (Dreamer v1): ``action[t]`` is the action taken just before ``obs[t]``; the
 posterior at row t is ``obs_step(s_{t-1}, action[t], obs[t], task[t])``; sequences start from the
 zero state. Arrays are batch-major ``[B, L, ...]`` at the boundary, time-major inside scans.
@@ -33,10 +39,13 @@ from hip_jax.networks import (
     MLP,
     Gaussian,
     ScalarHead,
+    compute_dtype,
     concat_task,
+    dense,
     gaussian_kl,
     gaussian_sample,
     orthogonal,
+    to_float32,
     unit_gaussian_log_prob,
 )
 from hip_jax.task_inference import Context, TaskInference
@@ -83,23 +92,33 @@ class WorldModel(nn.Module):
     cfg: AgentConfig
     obs_size: int
 
+    @property
+    def dtype(self):
+        """The dense layers' compute dtype (``None``: float32, flax's default)."""
+        return compute_dtype(self.cfg.compute_dtype)
+
     def setup(self):
         c = self.cfg
-        self.encoder = MLP(c.encoder_layers, c.encoder_units)
-        self.decoder = MLP(c.decoder_layers, c.decoder_units, self.obs_size)
-        self.reward_head = ScalarHead(c.reward_layers, c.units)
+        dt = self.dtype
+        self.encoder = MLP(c.encoder_layers, c.encoder_units, dtype=dt)
+        self.decoder = MLP(c.decoder_layers, c.decoder_units, self.obs_size, dt)
+        self.reward_head = ScalarHead(c.reward_layers, c.units, dt)
         if c.pcont:
-            self.pcont_head = ScalarHead(c.pcont_layers, c.units)
-        self.img_in = nn.Dense(c.hidden_size)
-        self.gru = nn.GRUCell(c.deter_size, recurrent_kernel_init=orthogonal())
-        self.img_out = nn.Dense(c.hidden_size)
-        self.img_dist = nn.Dense(2 * c.stoch_size)
-        self.obs_out = nn.Dense(c.hidden_size)
-        self.obs_dist = nn.Dense(2 * c.stoch_size)
+            self.pcont_head = ScalarHead(c.pcont_layers, c.units, dt)
+        self.img_in = dense(c.hidden_size, dt)
+        if dt is None:
+            self.gru = nn.GRUCell(c.deter_size, recurrent_kernel_init=orthogonal())
+        else:
+            self.gru = nn.GRUCell(c.deter_size, recurrent_kernel_init=orthogonal(), dtype=dt,
+                                  param_dtype=jnp.float32)
+        self.img_out = dense(c.hidden_size, dt)
+        self.img_dist = dense(2 * c.stoch_size, dt)
+        self.obs_out = dense(c.hidden_size, dt)
+        self.obs_dist = dense(2 * c.stoch_size, dt)
         if c.task_source == "inferred":
             self.task_inference = TaskInference(
                 c.latent_task_size, c.set_encoder_units, c.task_min_var, c.context_padding,
-                c.task_forgetting, c.task_prior_mean, c.task_prior_var)
+                c.task_forgetting, c.task_prior_mean, c.task_prior_var, dt)
 
     def embed(self, obs: jax.Array) -> jax.Array:
         return self.encoder(obs)
@@ -110,8 +129,9 @@ class WorldModel(nn.Module):
         x = jnp.concatenate([prev.stoch, prev_action], -1)
         x = nn.elu(self.img_in(concat_task(x, task)))
         deter, _ = self.gru(prev.deter, x)
+        deter = to_float32(deter, self.dtype)
         y = nn.elu(self.img_out(concat_task(deter, task)))
-        dist = _gaussian(self.img_dist(y), self.cfg.min_std)
+        dist = _gaussian(to_float32(self.img_dist(y), self.dtype), self.cfg.min_std)
         return RSSMState(dist.mean, dist.std, gaussian_sample(key, dist), deter)
 
     def obs_step(self, prev: RSSMState, prev_action: jax.Array, embed: jax.Array,
@@ -121,7 +141,7 @@ class WorldModel(nn.Module):
         prior = self.img_step(prev, prev_action, task, prior_key)
         x = jnp.concatenate([prior.deter, embed], -1)
         y = nn.elu(self.obs_out(concat_task(x, task)))
-        dist = _gaussian(self.obs_dist(y), self.cfg.min_std)
+        dist = _gaussian(to_float32(self.obs_dist(y), self.dtype), self.cfg.min_std)
         post = RSSMState(dist.mean, dist.std, gaussian_sample(post_key, dist), prior.deter)
         return post, prior
 
@@ -178,7 +198,7 @@ def observe(model: WorldModel, params, obs: jax.Array, action: jax.Array,
         post, prior = model.apply(params, prev, act, emb, tsk, k, method=WorldModel.obs_step)
         return post, (post, prior)
 
-    _, (post, prior) = jax.lax.scan(step, state, xs)
+    _, (post, prior) = jax.lax.scan(step, state, xs, unroll=model.cfg.unroll)
     return jax.tree_util.tree_map(swap, post), jax.tree_util.tree_map(swap, prior)
 
 
@@ -210,7 +230,8 @@ def imagine(model: WorldModel, params, start: RSSMState, task: jax.Array | None,
         nxt = model.apply(params, state, action, tsk, img_key, method=WorldModel.img_step)
         return (nxt, tsk), (nxt, action, tsk)
 
-    _, (states, actions, tasks) = jax.lax.scan(step, (start, task), keys)
+    _, (states, actions, tasks) = jax.lax.scan(step, (start, task), keys,
+                                               unroll=model.cfg.unroll)
     return Imagined(states, actions, tasks)
 
 

@@ -13,14 +13,22 @@ with weights w_n = mask_n * forgetting ** age_n. ``mask`` removes missing transi
 all-masked set gives the prior); ``forgetting`` < 1 fades old evidence (age 0 = the newest
 transition), the mechanism the paper proposes for frequent task changes (Appendix C, "breaking
 point"); forgetting = 1 and a full mask is the paper's plain aggregation.
+
+With ``compute_dtype="bfloat16"`` the set encoder's dense layers compute in bfloat16; its two
+outputs are cast back to float32 before the softplus, so the variances, the precision sums and
+the posterior of the aggregation are float32.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+from hip_jax.networks import dense, to_float32
 
 
 @struct.dataclass
@@ -94,23 +102,26 @@ class SetEncoder(nn.Module):
 
     A shared ELU layer of ``units``, then two separate ELU layers of ``units``: one followed by a
     linear projection to the latent observation x_n, the other by a projection to its variance
-    ``softplus(.) + min_var``.
+    ``softplus(.) + min_var``. ``dtype``: the layers' compute dtype (``None``: float32); the
+    two outputs are float32 in any case.
     """
 
     latent_size: int
     units: int = 240
     min_var: float = 1e-4
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, context: Context) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate(
             [context.obs, context.action, context.reward[..., None], context.next_obs], -1)
-        h = nn.elu(nn.Dense(self.units, name="shared")(x))
-        m = nn.elu(nn.Dense(self.units, name="mean_hidden")(h))
-        v = nn.elu(nn.Dense(self.units, name="var_hidden")(h))
-        mean = nn.Dense(self.latent_size, name="mean_out")(m)
-        var = jax.nn.softplus(nn.Dense(self.latent_size, name="var_out")(v)) + self.min_var
-        return mean, var
+        dt = self.dtype
+        h = nn.elu(dense(self.units, dt, name="shared")(x))
+        m = nn.elu(dense(self.units, dt, name="mean_hidden")(h))
+        v = nn.elu(dense(self.units, dt, name="var_hidden")(h))
+        mean = to_float32(dense(self.latent_size, dt, name="mean_out")(m), dt)
+        raw_var = to_float32(dense(self.latent_size, dt, name="var_out")(v), dt)
+        return mean, jax.nn.softplus(raw_var) + self.min_var
 
 
 class TaskInference(nn.Module):
@@ -129,13 +140,14 @@ class TaskInference(nn.Module):
     forgetting: float = 1.0
     prior_mean: float = 0.0
     prior_var: float = 1.0
+    dtype: Any = None  # the set encoder's compute dtype; the aggregation is float32
 
     @nn.compact
     def __call__(self, context: Context) -> tuple[jax.Array, jax.Array]:
         if self.context_padding not in ("mask", "zeros"):
             raise ValueError(
                 f"context_padding={self.context_padding!r} is invalid: allowed 'mask', 'zeros'")
-        means, variances = SetEncoder(self.latent_size, self.units, self.min_var,
+        means, variances = SetEncoder(self.latent_size, self.units, self.min_var, self.dtype,
                                       name="set_encoder")(context)
         mask = context.mask if self.context_padding == "mask" else None
         return bayesian_aggregation(means, variances, mask, self.prior_mean, self.prior_var,

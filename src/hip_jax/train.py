@@ -80,6 +80,11 @@ class Trainer:
         options = dict(e.ranges)
         if e.perturbations or e.schedule != "none":
             options.update(perturbations=e.perturbations, schedule=e.schedule, period=e.period)
+        # MuJoCo solver options (hip_jax.envs.solver): only those that differ from the defaults
+        for name, default in (("solver_iterations", 0), ("ls_iterations", 0),
+                              ("eulerdamp", True)):
+            if getattr(e, name, default) != default:
+                options[name] = getattr(e, name)
         env = envs.make(e.name, **options)
         episode = t.episode_env_steps(env.episode_length)  # validates episode_length
         if episode != env.episode_length:

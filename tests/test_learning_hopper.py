@@ -1,0 +1,41 @@
+"""Hopper learns under the step-counted protocol (issue 11): a robot that falls and ends its
+episode, where the episode-based protocol with its random initial context could not learn.
+
+HiP-Dreamer, the ``smoke`` preset (4 environments per seed, small networks, 500-step episodes,
+40k environment steps, 25 updates per environment and 500-step epoch) with Dreamer v1's
+continuation model (``agent.pcont=true``), 2 seeds vmapped. A uniformly random policy falls
+after about 20 environment steps with a return of about 18 (healthy reward 1 per step).
+
+Measured on 2 CPU cores (2026-12-15, seeds 0 and 1, final evaluation of 4 episodes each at 40k
+steps): returns 88 and 130 (mean 109), lengths 49.5 and 67 environment steps (mean 58); over the
+last four evaluations (30k-40k) the seed mean stayed between 107 and 158. The same run without
+``pcont`` ended at 85 and 6 (mean 46; lengths 48 and 8.5): its imagination discounts past a fall
+as if the episode went on. The test asks for the mean final return to beat the random policy's
+by 40 (less than half the measured gap of about 90) and the mean final length to beat it by 15
+environment steps (measured gap about 38).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import random_policy, smoke_run
+
+from hip_jax import experiments
+from hip_jax.train import Trainer
+
+OVERRIDES = ["agent.pcont=true"]
+
+
+def test_hip_dreamer_hopper_learns_to_stay_up(tmp_path):
+    result = smoke_run("hopper", tmp_path, OVERRIDES)
+    trainer = Trainer(experiments.build("hopper", "hip", "smoke", OVERRIDES))
+    random_return, random_length = random_policy(trainer)
+    finals = [log[-1] for log in result["logs"]]
+    assert all(rec["env_steps"] == trainer.config.train.env_steps for rec in finals)
+    final_return = float(np.mean([rec["eval_return"] for rec in finals]))
+    final_length = float(np.mean([rec["eval_length"] for rec in finals]))
+    print(f"hopper smoke: final return {final_return:.1f} (random {random_return:.1f}), "
+          f"length {final_length:.1f} env steps (random {random_length:.1f})")
+    assert random_length < 40.0  # the random policy falls early
+    assert final_return > random_return + 40.0, (final_return, random_return)
+    assert final_length > random_length + 15.0, (final_length, random_length)
