@@ -96,6 +96,10 @@ def test_overrides_parse_every_field_type():
     (["train.context_warmup=maybe"], "true or false"),
     (["discount=2"], "(0, 1]"),
     (["bogus.field=1"], "env"),
+    (["train.seed_steps=0"], "TrainConfig.seed_steps=0 is invalid: allowed an integer >= 1"),
+    (["train.epoch_steps=-5"], "TrainConfig.epoch_steps=-5 is invalid: allowed an integer >= 0"),
+    (["train.replay_steps=many"], "train.replay_steps='many' is invalid: allowed an integer"),
+    (["train.seed_episodes=5"], "unknown field 'train.seed_episodes'"),
 ])
 def test_bad_overrides_name_the_value_and_what_is_allowed(overrides, needle):
     with pytest.raises(ValueError, match=None) as err:
@@ -110,3 +114,6 @@ def test_unknown_names_list_the_valid_ones():
         experiments.build("hopper_mass_intra", "ppo")
     with pytest.raises(ValueError, match="oracle"):  # no task vector to give an oracle
         Trainer(experiments.build("halfcheetah", "oracle", "tiny"))
+    with pytest.raises(ValueError, match=r"replay_steps=8 is invalid: allowed 0 or at least "
+                                         r"agent.seq_len \(16\)"):
+        Trainer(experiments.build("hopper", "hip", "tiny", ["train.replay_steps=8"]))

@@ -4,8 +4,9 @@ HiP-Dreamer with the ``smoke`` preset (4 environments per seed, small networks, 
 environment steps, 25 updates per environment and 500-step epoch) on HalfCheetah-v5 running
 forwards, 2 seeds vmapped: a uniformly random policy scores about -100 per episode (control
 cost, no progress). After the preset's 40k environment steps (the run `make run` does) the mean
-evaluation return over the seeds must beat it by 150. (Measured on 2 CPU cores, episode-based
-protocol at commit 5308743: mean 227 at 40k; step-counted protocol: see README.md.)
+evaluation return over the seeds must beat it by 150. (Measured on 2 CPU cores, seeds 0 and 1 at
+40k: episode-based protocol (commit 5308743) 186 and 269, mean 227; step-counted protocol
+(2026-12-15) 517 and 751, mean 634; with ``agent.compute_dtype=bfloat16`` -65 and 603, mean 269.)
 """
 
 from __future__ import annotations

@@ -298,6 +298,15 @@ class Agent:
         ``task``: the environments' oracle task vectors ``[E, K]`` (used only by ``oracle``;
         may be ``None`` otherwise). ``mode`` (static): ``"explore"`` or ``"eval"``.
         """
+        ps, action, _ = self.act_with_info(state, ps, obs, task, key, mode)
+        return ps, action
+
+    def act_with_info(self, state: AgentState, ps: PolicyState, obs: jax.Array,
+                      task: jax.Array | None, key: jax.Array, mode: str = "explore"
+                      ) -> tuple[PolicyState, jax.Array, dict]:
+        """:meth:`act`, and what it computed on the way (for diagnostics): ``post`` (the
+        posterior state at ``obs``), ``task_input`` (what the networks saw: ``l``, the oracle
+        task, or ``None``) and, for ``inferred``, ``task_mean`` and ``task_var`` of p(l | C)."""
         if mode not in MODES:
             raise ValueError(f"mode={mode!r} is invalid: allowed one of {MODES}")
         src = self.cfg.task_source
@@ -306,9 +315,11 @@ class Agent:
                              "allowed the environments' task vectors [E, K]")
         task_key, obs_key, act_key, noise_key = jax.random.split(key, 4)
         e = obs.shape[0]
+        info = {}
         if src == "inferred":
             mean, var = self.infer_task(state.wm_params, ps.context)
             lat = sample_task(task_key, mean, var) if mode == "explore" else mean
+            info.update(task_mean=mean, task_var=var)
         elif src == "oracle":
             lat = jnp.asarray(task, jnp.float32)
         else:
@@ -324,5 +335,13 @@ class Agent:
             action = jnp.clip(action + noise, -1.0, 1.0)
         else:
             action = tanh_normal_mode(mean_a)
-        return ps.replace(rssm=post, prev_action=action, task=lat), action
+        info.update(post=post, task_input=tsk)
+        return ps.replace(rssm=post, prev_action=action, task=lat), action, info
+
+    def predict_reward(self, state: AgentState, post: RSSMState,
+                       task: jax.Array | None) -> jax.Array:
+        """Mean of the reward model p(r_t | s_t, l) at the posterior ``post`` ``[E, ...]``."""
+        reward = self.model.apply(state.wm_params, features(post), task,
+                                  method=WorldModel.reward)
+        return reward.astype(jnp.float32)
 

@@ -7,7 +7,17 @@ A run folder holds one agent of one experiment with its seeds vmapped in one pro
     RUN_DIR/seed_<k>/tb/                TensorBoard events
     RUN_DIR/checkpoints/<chunk>/        orbax checkpoints of the whole seed-batched TrainState
                                         (metadata: chunk, epoch, evaluation history)
+    RUN_DIR/latents.npz                 after the last chunk: the latent trajectories of
+                                        ``eval_episodes`` evaluation episodes of every seed
+                                        (hip_jax.latents.save_latents; drawn by
+                                        ``python -m hip_jax.latents RUN_DIR``)
     RUN_DIR/done.json                   written when the last chunk is finished
+
+The last record of every chunk in ``metrics.jsonl`` carries the evaluation: every key the
+trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length`` and the
+diagnostics of :mod:`hip_jax.diagnostics`: ``eval_reward_mse``, and for HiP-Dreamer
+``task_var_start``/``_mid``/``_end`` and ``task_r2``); the other records of the chunk hold
+``null`` for them.
 
 Running again on an existing folder resumes from its last complete checkpoint (metrics written
 after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would). A
@@ -48,6 +58,7 @@ class RunFolderError(ValueError):
 # environments and acting states in the checkpoint). Folders without a format are the
 # episode-based protocol of earlier versions, whose checkpoints and epochs mean something else.
 FOLDER_FORMAT = 2
+LATENTS_KEY = 0x1A7E  # folded into a seed's final key for the latent recording
 
 
 def seed_ids(seeds: int, offset: int = 0) -> np.ndarray:
@@ -279,6 +290,7 @@ class Run:
                 bar.close()
             for w in writers:
                 w.close()
+        self._record_latents(state, main)
         if final is None:  # everything was done already: read back the last evaluation
             final = [_last_eval(d / "metrics.jsonl") for d in seed_dirs]
         result = dict(final_eval_return=[float(x) for x in np.asarray(final)],
@@ -286,6 +298,24 @@ class Run:
         if main:
             (self.run_dir / "done.json").write_text(json.dumps(result))
         return result
+
+    def _record_latents(self, state, main: bool) -> None:
+        """``RUN_DIR/latents.npz``: :meth:`Trainer.record_latents` of every seed of the final
+        state (paper, Appendix "Latent Space Visualizations"), one jitted, seed-vmapped call."""
+        from hip_jax import latents
+
+        trainer = self.trainer
+        record = self._jit(jax.vmap(lambda ts: trainer.record_latents(
+            ts.agent, jax.random.fold_in(ts.key, LATENTS_KEY))))(state)
+        record = _to_host(record, f"{self.run_dir}/latents")
+        if not main:
+            return
+        tasks = getattr(trainer.env, "tasks", None)  # a DMC multi-task env: one-hot skills
+        names = tuple(tasks) if tasks and len(tasks) == trainer.env.task_size > 1 else None
+        latents.save_latents(self.run_dir / latents.FILE_NAME, record,
+                             seed_ids(self.seeds, self.offset),
+                             self.config.agent.task_source, self.config.name,
+                             self.config.env.name, names)
 
     def _log(self, c, epochs, evaluation, seed_dirs, writers, seconds):
         per_chunk = self.config.train.eval_every
@@ -299,8 +329,8 @@ class Run:
                 if rec.get("train_episodes") == 0:  # no episode ended in this epoch
                     rec["train_return"] = rec["episode_length"] = None
                 last = e == k_epochs - 1
-                for k in ("eval_return", "eval_return_std", "eval_length"):
-                    rec[k] = _py(evaluation[k][s]) if last and k in evaluation else None
+                for k, v in evaluation.items():  # the evaluation in the chunk's last record
+                    rec[k] = _py(v[s]) if last else None
                 if last:
                     rec["chunk_seconds"] = seconds
                 lines.append(json.dumps(rec))

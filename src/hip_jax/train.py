@@ -19,7 +19,11 @@ steps, as Dreamer v1 counts them:
    are those of the episodes that ended in it.
 3. **Evaluation** (lines 39-43) at the end of every chunk: ``eval_episodes`` whole episodes in
    parallel with the posterior mean of ``l`` and no exploration noise, the policy acting from
-   the first step (``l`` from the masked, at first empty, context: the prior).
+   the first step (``l`` from the masked, at first empty, context: the prior). Besides the
+   return and length it reports the diagnostics of :mod:`hip_jax.diagnostics` (the reward
+   model's error on these episodes; for HiP-Dreamer how well ``l`` explains the true task,
+   ``task_r2``, and the posterior variance of ``l`` over an episode), and at the end of a run
+   :meth:`Trainer.record_latents` records the latent trajectories of such episodes.
 
 The run stops with the epoch that reaches ``env_steps``: :meth:`Trainer.chunk` takes a static-
 shape ``active`` mask over its epochs and skips the inactive ones under a ``lax.cond`` (the last
@@ -37,6 +41,7 @@ from hip_jax import envs, replay
 from hip_jax.agent import Agent, AgentState, PolicyState
 from hip_jax.batching import flat_vmap
 from hip_jax.config import Config
+from hip_jax.diagnostics import evaluation_metrics
 from hip_jax.envs.base import State
 from hip_jax.envs.wrappers import BatchedEnv
 
@@ -184,34 +189,71 @@ class Trainer:
         return buffer, collector, dict(episodes=count.sum(), ret=ret.sum(), length=length.sum())
 
     def run_episodes(self, agent_state: AgentState | None, key: jax.Array, num: int,
-                     mode: str = "eval"):
+                     mode: str = "eval", trace: bool = False):
         """``num`` whole episodes in parallel (no auto-reset), the policy acting from the first
         step: ``(returns [num], lengths [num] in agent steps)``. ``mode``: "eval" (posterior
-        mean of ``l``, no noise), "explore" or "random" (``agent_state`` may then be None)."""
+        mean of ``l``, no noise), "explore" or "random" (``agent_state`` may then be None).
+
+        ``trace=True`` (not with "random") adds a third output, the per-step record of the
+        episodes, time-major ``[T + 1, num, ...]`` with ``T = episode_steps``: ``alive`` (1
+        where step t is a step of the episode: before it ended, and t < T), ``reward`` (received
+        for the action of step t), ``reward_pred`` (the reward model at the posterior of step
+        t), ``deter``/``stoch`` (that posterior's h and s), ``task`` (the oracle task vector in
+        force at step t, ``info["task"]``), ``task_input`` (what the networks saw: the posterior
+        mean of ``l`` in "eval", the oracle task; absent for vanilla) and, for HiP-Dreamer,
+        ``task_var`` (the variance of p(l | C)). Row T, past every episode's end (one more
+        step is run), holds the posterior of the final observations of the episodes that ran
+        to the time limit, so the reward that arrives with them is predicted too
+        (:mod:`hip_jax.diagnostics`).
+        """
         if mode not in MODES:
             raise ValueError(f"run_episodes: mode={mode!r} is invalid: allowed one of {MODES}")
+        if trace and mode == "random":
+            raise ValueError("run_episodes: trace=True is invalid with mode='random': allowed "
+                             "'eval' or 'explore'")
         agent, a_size = self.agent, self.env.action_size
         reset_key, loop_key = jax.random.split(key)
         env = self._reset(jax.random.split(reset_key, num))
         ps = agent.init_policy_state(num)
+        steps = self.episode_steps
 
-        def step(carry, k):
+        def step(carry, x):
             env, ps, alive = carry
+            k, t = x
             act_key, rand_key = jax.random.split(k)
+            alive = alive * (t < steps)  # the extra row T is past every episode's end
+            record = {}
             if mode == "random":
                 action = jax.random.uniform(rand_key, (num, a_size), minval=-1.0, maxval=1.0)
             else:
-                ps, action = agent.act(agent_state, ps, env.obs, env.info["task"], act_key, mode)
+                ps, action, info = agent.act_with_info(agent_state, ps, env.obs,
+                                                       env.info["task"], act_key, mode)
+                if trace:
+                    post = info["post"]
+                    record = dict(reward_pred=agent.predict_reward(agent_state, post,
+                                                                   info["task_input"]),
+                                  deter=post.deter, stoch=post.stoch, task=env.info["task"])
+                    if info["task_input"] is not None:
+                        record["task_input"] = info["task_input"]
+                    if "task_var" in info:
+                        record["task_var"] = info["task_var"]
             nxt = self._step_frozen(env, action)
             ps = agent.observe_transition(ps, env.obs, action, nxt.reward, nxt.obs)
             reward = nxt.reward * alive
             ended = (nxt.done > 0) | (nxt.truncated > 0) | (nxt.info["nan"] > 0)
             alive_next = alive * (1.0 - ended.astype(alive.dtype))
-            return (nxt, ps, alive_next), (reward, alive)
+            if trace:
+                record.update(alive=alive, reward=nxt.reward)
+            return (nxt, ps, alive_next), (reward, alive, record)
 
         init = (env, ps, jnp.ones((num,), jnp.float32))
-        _, (rewards, alive) = jax.lax.scan(step, init,
-                                           jax.random.split(loop_key, self.episode_steps))
+        # with trace, one step more than an episode has: its posterior predicts the last reward
+        # (split(key, T + 1)[:T] == split(key, T): the episodes are the same as without)
+        n = steps + 1 if trace else steps
+        xs = (jax.random.split(loop_key, n), jnp.arange(n))
+        _, (rewards, alive, record) = jax.lax.scan(step, init, xs)
+        if trace:
+            return rewards.sum(0), alive.sum(0), record
         return rewards.sum(0), alive.sum(0)
 
     # ---------------------------------------------------------------------------- the loop
@@ -261,10 +303,36 @@ class Trainer:
         return ts, metrics
 
     def evaluate(self, ts: TrainState, key: jax.Array) -> dict:
-        """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes."""
-        returns, lengths = self.run_episodes(ts.agent, key, self.config.train.eval_episodes)
+        """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes, and
+        the diagnostics of :func:`hip_jax.diagnostics.evaluation_metrics` (``eval_reward_mse``;
+        ``task_var_*`` and, with a task vector, ``task_r2`` for HiP-Dreamer)."""
+        returns, lengths, record = self.run_episodes(ts.agent, key,
+                                                     self.config.train.eval_episodes, trace=True)
         return dict(eval_return=returns.mean(), eval_return_std=returns.std(),
-                    eval_length=lengths.mean() * self.config.env.action_repeat)
+                    eval_length=lengths.mean() * self.config.env.action_repeat,
+                    **evaluation_metrics(record, self.config.agent.task_source,
+                                         self.env.task_size))
+
+    def record_latents(self, agent_state: AgentState, key: jax.Array) -> dict:
+        """The latent trajectories of ``eval_episodes`` evaluation episodes (paper, Appendix
+        "Latent Space Visualizations"; :mod:`hip_jax.latents` draws them).
+
+        Episode-major ``[eval_episodes, episode_steps, ...]``: ``valid`` (the step belongs to
+        the episode), ``h`` (deter), ``s`` (stoch; ``concat(s, h)`` are the features the heads
+        see), ``l`` (the task input used at the step: the posterior mean of ``l``, or the oracle
+        task; absent for vanilla), ``task`` (the oracle task vector in force), ``reward`` (the
+        reward that arrived with the step's observation, 0 at the first step) and
+        ``reward_pred`` (the reward model's prediction of it).
+        """
+        _, _, rec = self.run_episodes(agent_state, key, self.config.train.eval_episodes,
+                                      trace=True)
+        arrived = jnp.concatenate([jnp.zeros_like(rec["reward"][:1]), rec["reward"][:-1]])
+        out = dict(valid=rec["alive"], h=rec["deter"], s=rec["stoch"], task=rec["task"],
+                   reward=arrived, reward_pred=rec["reward_pred"])
+        if "task_input" in rec:
+            out["l"] = rec["task_input"]
+        steps = self.episode_steps
+        return {k: jnp.swapaxes(v[:steps], 0, 1) for k, v in out.items()}
 
     def chunk(self, ts: TrainState, active: jax.Array | None = None) -> tuple[TrainState, dict]:
         """``eval_every`` epochs (those where ``active`` [eval_every] is false are skipped and

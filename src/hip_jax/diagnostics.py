@@ -1,0 +1,125 @@
+"""Diagnostics of task inference and of the reward model, computed at every evaluation.
+
+Section 4 of the paper asks "does the HiP-POMDP agent learn meaningful latent representations?"
+and answers it with t-SNE pictures (Appendix "Latent Space Visualizations", :mod:`hip_jax.latents`).
+This module gives the same question a number that is logged with every evaluation
+(``seed_<k>/metrics.jsonl``, next to ``eval_return``), from the evaluation episodes themselves
+(:meth:`hip_jax.train.Trainer.run_episodes` records them step by step; jit- and vmap-safe: it
+runs inside the seed-vmapped chunk and uses no LAPACK call, see :func:`solve_spd`):
+
+- ``task_r2`` (HiP-Dreamer, ``task_source="inferred"``, environments with a task vector,
+  ``env.task_size > 0``): how much of the true task vector (the oracle ``info["task"]`` in force
+  at each step) a linear map, least squares with an intercept, from the posterior mean of ``l``
+  used at that step explains over the valid (alive) steps of the evaluation episodes:
+  ``1 - sum_k SSE_k / sum_k SST_k`` pooled over the task dimensions k whose value varies over
+  those steps (the others are left out; 0 when none varies, e.g. every episode drew the same
+  DMC skill). 1: the task is a linear function of ``l``; about 0: ``l`` carries no linear
+  information about it. The first step of an episode, whose ``l`` is the prior, counts like
+  any other step. It is an in-sample fit: where the task is drawn per episode (``inter``
+  schedules, DMC skills) the steps of one episode share one target, so the fit has about as
+  many independent targets as evaluation episodes, and with ``eval_episodes <= dim(l) + 1``
+  any ``l`` that merely differs between episodes (and is steady within them) scores near 1.
+  Read it against that bound, across training, or with more evaluation episodes than
+  dimensions of ``l``.
+- ``task_var_start``, ``task_var_mid``, ``task_var_end`` (HiP-Dreamer, every environment): the
+  variance of p(l | C) used at the first step (empty context: the prior), the middle step
+  (``(length - 1) // 2``) and the last valid step of each evaluation episode, averaged over the
+  dimensions of ``l`` and the episodes: how much the context narrows the posterior.
+- ``eval_reward_mse`` (every agent): the reward model's mean squared error on the evaluation
+  episodes. Dreamer v1's storage convention: ``reward[t]`` arrives with ``obs[t]``, and the
+  posterior at ``obs[t]`` (with the task input the agent used there: ``l``, the oracle task or
+  nothing) predicts it, so the prediction at step t is compared with the reward of the action
+  taken at step t - 1; the first step of an episode (no reward yet) and the steps after the
+  episode ended are left out, the observation that ends an episode (termination or time limit)
+  and its reward are in.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["evaluation_metrics", "linear_r2", "solve_spd"]
+
+# Task dimensions whose sum of squares about the mean is below this fraction of their sum of
+# squares about zero count as constant (float32 rounding of the mean of a constant).
+CONSTANT_TOL = 1e-8
+
+
+def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a^-1 b`` for a small symmetric positive-definite ``a [n, n]`` and ``b [n, m]``.
+
+    Gauss-Jordan elimination without pivoting (stable for SPD matrices) in plain XLA ops: the
+    LAPACK custom calls of ``jnp.linalg`` split a vmapped batch over XLA's CPU thread pool, and
+    two of them at once can deadlock a two-thread pool (NOTES.md, "The CPU hang").
+    """
+    n = a.shape[0]
+    m = jnp.concatenate([a, b], axis=1)
+
+    def body(k, m):
+        row = m[k] / m[k, k]
+        m = m - m[:, k][:, None] * row[None, :]
+        return m.at[k].set(row)
+
+    return jax.lax.fori_loop(0, n, body, m)[:, n:]
+
+
+def linear_r2(x: jax.Array, y: jax.Array, mask: jax.Array, ridge: float = 1e-5) -> jax.Array:
+    """Pooled R^2 of the least-squares fit (with intercept) of ``y [N, K]`` on ``x [N, D]``.
+
+    Only the rows where ``mask [N]`` is nonzero count (the others may hold anything, NaN
+    included). ``1 - sum_k SSE_k / sum_k SST_k`` over the dimensions of ``y`` that vary over
+    those rows; 0 when none does (or K is 0). ``x`` is centred and scaled to unit variance first
+    and ``ridge * rows`` added to the diagonal of the normal equations, so constant or collinear
+    columns of ``x`` are harmless.
+    """
+    w = (mask > 0).astype(jnp.float32)
+    n = jnp.maximum(w.sum(), 1.0)
+    wc = w[:, None]
+    x = jnp.where(wc > 0, x.astype(jnp.float32), 0.0)
+    y = jnp.where(wc > 0, y.astype(jnp.float32), 0.0)
+    xc = (x - (wc * x).sum(0) / n) * wc
+    yc = (y - (wc * y).sum(0) / n) * wc
+    xs = xc / jnp.maximum(jnp.sqrt((xc ** 2).sum(0) / n), 1e-6)
+    gram = xs.T @ xs + ridge * n * jnp.eye(x.shape[1], dtype=jnp.float32)
+    beta = solve_spd(gram, xs.T @ yc)
+    sse = ((yc - xs @ beta) ** 2 * wc).sum(0)
+    sst = (yc ** 2).sum(0)
+    varies = sst > CONSTANT_TOL * jnp.maximum((y ** 2 * wc).sum(0), 1e-30)
+    sst_total = jnp.sum(jnp.where(varies, sst, 0.0))
+    sse_total = jnp.sum(jnp.where(varies, sse, 0.0))
+    return jnp.where(sst_total > 0, 1.0 - sse_total / jnp.where(sst_total > 0, sst_total, 1.0),
+                     0.0)
+
+
+def _at_step(x: jax.Array, index: jax.Array) -> jax.Array:
+    """``x [T, E, ...]`` at step ``index[e]`` of every episode e: ``[E, ...]``."""
+    return x[index, jnp.arange(x.shape[1])]
+
+
+def evaluation_metrics(trace: dict, task_source: str, task_size: int) -> dict:
+    """The diagnostics of the module docstring from a rollout's per-step record.
+
+    ``trace``: time-major ``[T, E, ...]`` arrays of :meth:`Trainer.run_episodes`: ``alive``
+    (1 where step t is a step of episode e), ``reward`` (received for the action of step t),
+    ``reward_pred`` (the reward model's prediction at the posterior of step t), ``task`` (the
+    true task vector at step t), and for ``inferred`` ``task_input`` (posterior mean of ``l``)
+    and ``task_var`` (its variance).
+    """
+    alive = trace["alive"]
+    # reward[t - 1] arrives with obs[t]: a pair when step t - 1 was a step of the episode
+    target = jnp.concatenate([jnp.zeros_like(trace["reward"][:1]), trace["reward"][:-1]])
+    pair = jnp.concatenate([jnp.zeros_like(alive[:1]), alive[:-1]]) > 0
+    err = jnp.where(pair, (trace["reward_pred"] - target) ** 2, 0.0)
+    out = dict(eval_reward_mse=err.sum() / jnp.maximum(pair.sum(), 1))
+    if task_source != "inferred":
+        return out
+    var = trace["task_var"]
+    length = jnp.maximum(alive.sum(0).astype(jnp.int32), 1)  # [E] steps of each episode
+    for name, index in (("start", jnp.zeros_like(length)), ("mid", (length - 1) // 2),
+                        ("end", length - 1)):
+        out[f"task_var_{name}"] = jnp.mean(_at_step(var, index))
+    if task_size > 0:
+        flat = lambda v: v.reshape((-1,) + v.shape[2:])
+        out["task_r2"] = linear_r2(flat(trace["task_input"]), flat(trace["task"]), flat(alive))
+    return out
