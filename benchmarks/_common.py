@@ -1,4 +1,5 @@
-"""What the benchmark scripts share: compiling many programs at once, and the commit measured.
+"""What the benchmark scripts share: compiling many programs at once, the commit measured, and
+the parsing of MuJoCo solver settings (``ITERS/LS[/noeulerdamp]``).
 
 The scripts run as ``python benchmarks/<name>.py``, so this folder is on ``sys.path``.
 """
@@ -25,6 +26,43 @@ def compile_all(lowered: list, workers: int) -> list[tuple]:
 
     with ThreadPoolExecutor(max(1, workers)) as pool:
         return list(pool.map(one, lowered))
+
+
+def parse_solver_settings(text: str, option: str = "--solver") -> list[tuple[int, int, bool]]:
+    """MuJoCo solver settings ``"100/50,4/8/noeulerdamp"`` -> ``[(100, 50, True), (4, 8, False)]``.
+
+    Each is ``ITERS/LS`` (``opt.iterations`` / ``opt.ls_iterations``, ints >= 1) with an optional
+    ``/noeulerdamp``: ``(solver_iterations, ls_iterations, eulerdamp)`` of ``hip_jax.envs.make``.
+    """
+    out = []
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        fields = part.split("/")
+        try:
+            if len(fields) not in (2, 3) or (len(fields) == 3 and fields[2] != "noeulerdamp"):
+                raise ValueError
+            iters, ls = int(fields[0]), int(fields[1])
+        except ValueError:
+            raise ValueError(f"{option}: {part!r} is not ITERS/LS or ITERS/LS/noeulerdamp"
+                             ) from None
+        if iters < 1 or ls < 1:
+            raise ValueError(f"{option}: {part!r}: ITERS and LS must be >= 1")
+        out.append((iters, ls, len(fields) == 2))
+    if not out:
+        raise ValueError(f"{option}: expected at least one ITERS/LS")
+    return out
+
+
+def solver_label(setting) -> str:
+    """``(4, 8, False)`` -> ``"4/8 no eulerdamp"``."""
+    iters, ls, eulerdamp = setting
+    return f"{iters}/{ls}" + ("" if eulerdamp else " no eulerdamp")
+
+
+def solver_options(setting) -> dict:
+    """The ``hip_jax.envs.make`` keywords of a parsed setting (``None``: the robot's defaults)."""
+    if setting is None:
+        return {}
+    return dict(solver_iterations=setting[0], ls_iterations=setting[1], eulerdamp=setting[2])
 
 
 def commit() -> str:

@@ -2,7 +2,7 @@
 
     python benchmarks/env_throughput.py [--robots halfcheetah,hopper,walker2d]
         [--batches 1,64,1024,8192] [--steps 100] [--repeats 3] [--paper-ranges]
-        [--out benchmarks/RESULTS.md]
+        [--solver ITERS/LS[,ITERS/LS...]] [--out benchmarks/RESULTS.md]
 
 For each robot and batch size E it times jitted ``lax.scan`` loops of ``--steps`` steps, each
 drawing uniform random actions inside the loop:
@@ -24,6 +24,12 @@ Environment steps per second are ``E * steps / seconds`` (median of ``--repeats`
 after one warm-up; compilation excluded); fractions are of the raw rate (1.0: the wrapper costs
 nothing). Hopper and Walker2d fall under random actions and are auto-reset by the wrapper while
 the raw loop keeps simulating the fallen robot, so their fractions include the resets.
+
+``--solver 100/50,4/8`` times every column once per MuJoCo solver setting (``opt.iterations`` /
+``opt.ls_iterations``, ``/noeulerdamp`` to also disable the implicit Euler damping; see
+``hip_jax.envs.solver``), one row per robot, batch and setting, with a "solver" column; without
+it every environment has its robot's default (``hip_jax.envs.locomotion.SOLVER_DEFAULTS``) and the
+table is as before.
 Results are printed as markdown and added to ``--out`` (section "Environment throughput") with
 the device, date and git commit; ``--out -`` only prints.
 """
@@ -38,7 +44,7 @@ import time
 
 import jax
 import numpy as np
-from _common import commit, compile_all
+from _common import commit, compile_all, parse_solver_settings, solver_label, solver_options
 from mujoco import mjx
 
 from hip_jax import envs
@@ -90,13 +96,13 @@ def _wrapper_loop(env, batch, steps):
     return jax.jit(run), jax.jit(lambda key: (benv.reset(key), jax.random.PRNGKey(1)))
 
 
-def _pinned(robot: str):
+def _pinned(robot: str, **solver):
     """Five families at their nominal values, resampled every 200 steps (see the docstring)."""
     probe = envs.make(robot, ("friction",), schedule="inter")
     f0 = float(np.max(probe.perturbations.nominal_friction))
     return envs.make(robot, ("wind", "joint", "mass", "friction", "target_velocity"), "intra",
                      period=200, wind=(0.0, 0.0), joint=(0.0, 0.0), mass=(1.0, 1.0),
-                     friction=(f0, f0))
+                     friction=(f0, f0), **solver)
 
 
 def _compile_jobs(jobs, workers):
@@ -130,6 +136,9 @@ def main(argv=None) -> str:
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--paper-ranges", action="store_true")
+    p.add_argument("--solver", default="",
+                   help="MuJoCo solver settings ITERS/LS[/noeulerdamp],... to time side by side "
+                        "(default: each robot's)")
     p.add_argument("--compile-workers", type=int, default=os.cpu_count() or 1,
                    help="programs compiled at once (default: one per CPU core)")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RESULTS.md"))
@@ -139,6 +148,8 @@ def main(argv=None) -> str:
     if bad:
         raise ValueError(f"unknown robots {bad}; allowed: {tuple(ROBOTS)}")
     batches = [int(b) for b in args.batches.split(",") if b]
+    solvers = parse_solver_settings(args.solver) if args.solver.strip() else [None]
+    col = "solver | " if args.solver.strip() else ""
     if any(b <= 0 for b in batches) or args.steps <= 0 or args.repeats <= 0:
         raise ValueError("--batches, --steps and --repeats must be positive")
 
@@ -151,21 +162,24 @@ def main(argv=None) -> str:
         f"(JAX {jax.__version__}, {args.steps} steps, median of {args.repeats}). Environment "
         "steps per second; in brackets the fraction of the raw MJX rate.",
         "",
-        "| robot | envs | raw MJX | wrapper | wrapper + 5 families (nominal values), intra |"
+        f"| robot | envs | {col}raw MJX | wrapper | wrapper + 5 families (nominal values), intra |"
         + (" wrapper + 6 families (paper ranges), intra |" if args.paper_ranges else ""),
-        "|---|---|---|---|---|" + ("---|" if args.paper_ranges else ""),
+        "|---|---|---|---|---|" + ("---|" if col else "") + ("---|" if args.paper_ranges else ""),
     ]
     jobs, keys = [], []
     for robot in robots:
-        variants = [("plain", envs.make(robot)), ("perturbed", _pinned(robot))]
-        if args.paper_ranges:
-            variants.append(("paper", envs.make(robot, envs.FAMILIES, "intra", period=200)))
-        for b in batches:
-            jobs.append(_raw_loop(variants[0][1], b, args.steps))
-            keys.append((robot, b, "raw"))
-            for name, env in variants:
-                jobs.append(_wrapper_loop(env, b, args.steps))
-                keys.append((robot, b, name))
+        for solver in solvers:
+            opts = solver_options(solver)
+            variants = [("plain", envs.make(robot, **opts)), ("perturbed", _pinned(robot, **opts))]
+            if args.paper_ranges:
+                variants.append(("paper", envs.make(robot, envs.FAMILIES, "intra", period=200,
+                                                    **opts)))
+            for b in batches:
+                jobs.append(_raw_loop(variants[0][1], b, args.steps))
+                keys.append((robot, b, solver, "raw"))
+                for name, env in variants:
+                    jobs.append(_wrapper_loop(env, b, args.steps))
+                    keys.append((robot, b, solver, name))
     t0 = time.perf_counter()
     compiled = _compile_jobs(jobs, args.compile_workers)
     print(f"compiled {len(jobs)} programs in {time.perf_counter() - t0:.0f} s on "
@@ -179,12 +193,16 @@ def main(argv=None) -> str:
     names = ["plain", "perturbed"] + (["paper"] if args.paper_ranges else [])
     for robot in robots:
         for b in batches:
-            raw = rates[(robot, b, "raw")]
-            cells = [f"{raw:,.0f}"] + [f"{rates[(robot, b, n)]:,.0f} "
-                                       f"({rates[(robot, b, n)] / raw:.2f})" for n in names]
-            row = f"| {robot} | {b} | " + " | ".join(cells) + " |"
-            lines.append(row)
-            print(row, flush=True)
+            for solver in solvers:
+                raw = rates[(robot, b, solver, "raw")]
+                cells = [f"{raw:,.0f}"] + [f"{rates[(robot, b, solver, n)]:,.0f} "
+                                           f"({rates[(robot, b, solver, n)] / raw:.2f})"
+                                           for n in names]
+                if solver is not None:
+                    cells.insert(0, solver_label(solver))
+                row = f"| {robot} | {b} | " + " | ".join(cells) + " |"
+                lines.append(row)
+                print(row, flush=True)
     block = "\n".join(lines) + "\n"
     print(block)
     if args.out != "-":

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from hip_jax.envs import dmc_domains
+from hip_jax.envs import dmc_domains, solver
 from hip_jax.envs.base import State
 from hip_jax.envs.dmc_tasks import BENCHMARKS, PREFIX, TASKS
 
@@ -50,7 +50,8 @@ class DMCEnv:
       mj_model, model: the ``mujoco.MjModel`` and its ``mjx.Model``.
     """
 
-    def __init__(self, domain: str, tasks, episode_length: int = EPISODE_LENGTH):
+    def __init__(self, domain: str, tasks, episode_length: int = EPISODE_LENGTH,
+                 solver_iterations: int = 0, ls_iterations: int = 0, eulerdamp: bool = True):
         if domain not in TASKS:
             raise ValueError(f"unknown DMC domain {domain!r}; allowed: {tuple(TASKS)}")
         tasks = (tasks,) if isinstance(tasks, str) else tuple(tasks)
@@ -65,11 +66,13 @@ class DMCEnv:
             raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
         if episode_length < 1:
             raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
+        solver.check(solver_iterations, ls_iterations, eulerdamp)
         specs = [TASKS[domain][t] for t in tasks]
         scale = np.array([s.action_scale for s in specs], np.float32)
         self.domain, self.tasks = domain, tasks
         self._dm = dmc_domains.build(
-            domain, tdmpc2=any(s.source == "tdmpc2" for s in specs), ctrl_scale=float(scale.max())
+            domain, tdmpc2=any(s.source == "tdmpc2" for s in specs), ctrl_scale=float(scale.max()),
+            solver_iterations=solver_iterations, ls_iterations=ls_iterations, eulerdamp=eulerdamp,
         )
         self._rewards = [s.reward for s in specs]
         self._action_scale = scale
@@ -178,14 +181,23 @@ class DMCEnv:
         return jax.nn.one_hot(task, self.task_size, dtype=jnp.float32)
 
 
-def make_multitask(domain: str, tasks, episode_length: int = EPISODE_LENGTH) -> DMCEnv:
-    """A multi-task DMC environment over any task list of one domain (task ids in list order)."""
-    return DMCEnv(domain, tasks, episode_length)
+def make_multitask(domain: str, tasks, episode_length: int = EPISODE_LENGTH,
+                   **solver_options) -> DMCEnv:
+    """A multi-task DMC environment over any task list of one domain (task ids in list order).
+
+    ``solver_options``: ``solver_iterations``, ``ls_iterations``, ``eulerdamp``
+    (:mod:`hip_jax.envs.solver`).
+    """
+    return DMCEnv(domain, tasks, episode_length, **solver_options)
 
 
 def make(name: str, **kwargs) -> DMCEnv:
-    """The DMC environment ``name`` (one of :func:`names`). Keyword: ``episode_length``."""
-    allowed = ("episode_length",)
+    """The DMC environment ``name`` (one of :func:`names`).
+
+    Keywords: ``episode_length``; ``solver_iterations``, ``ls_iterations`` (0: the model file's,
+    100 and 50) and ``eulerdamp`` (:mod:`hip_jax.envs.solver`).
+    """
+    allowed = ("episode_length", *solver.KEYWORDS)
     bad = [k for k in kwargs if k not in allowed]
     if bad:
         raise ValueError(

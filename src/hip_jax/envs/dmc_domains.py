@@ -8,10 +8,11 @@ Models come from the installed dm_control package (``dm_control.suite.<domain>
   it is cleared.
 * TD-MPC2's task models (used when a task list contains a TD-MPC2 task): cheetah's and walker's
   floor planes are twice as long (200 and 500 half-length instead of 100 and 250; planes are
-  infinite for collision, so this is visual only); walker's motors have ctrlrange [-5, 5] instead
-  of [-1, 1], with actions rescaled onto it (``TaskSpec.action_scale``), so the TD-MPC2 walker
-  tasks act with 5x dm_control's torque. Ball-in-cup's and pendulum's TD-MPC2 models are
-  dm_control's.
+  infinite for collision, so this is visual only). Their actuators are dm_control's: the stored
+  ``tdmpc2/envs/tasks/walker.xml`` (nicklashansen/tdmpc2) has ``<motor ctrlrange="-1 1">`` and
+  dm_control's gears, so every walker task, dm_control's and TD-MPC2's, acts with the same
+  torque and a multi-task walker benchmark changes only the reward. Ball-in-cup's and
+  pendulum's TD-MPC2 models are dm_control's.
 
 Observations are dm_control's proprioceptive observation dicts, flattened in dict order.
 Initial states follow each dm_control (or TD-MPC2) ``initialize_episode`` in distribution.
@@ -30,6 +31,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+
+from hip_jax.envs import solver
 
 # dm_control's control timesteps (cheetah and pendulum: the physics timestep, 1 substep).
 CONTROL_TIMESTEP = {"cheetah": 0.01, "walker": 0.025, "ball_in_cup": 0.02, "pendulum": 0.02}
@@ -75,11 +78,17 @@ def _dm_control_model(domain: str):
     return mujoco.MjModel.from_xml_string(xml, assets)
 
 
-def load_mj_model(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0):
-    """dm_control's model of ``domain`` as an ``MjModel``, with the changes described above."""
+def load_mj_model(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0, **solver_options):
+    """dm_control's model of ``domain`` as an ``MjModel``, with the changes described above.
+
+    ``solver_options``: ``solver_iterations``, ``ls_iterations``, ``eulerdamp`` of
+    :mod:`hip_jax.envs.solver` (0 / True: the model file's).
+    """
     if domain not in CONTROL_TIMESTEP:
         raise ValueError(f"unknown DMC domain {domain!r}; allowed: {tuple(CONTROL_TIMESTEP)}")
+    solver.check(**solver_options)
     m = copy.copy(_dm_control_model(domain))
+    solver.apply(m, **solver_options)
     m.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_ENERGY)
     if tdmpc2 and domain in _FLOOR:
         geom, length = _FLOOR[domain]
@@ -155,9 +164,11 @@ def _ids(m, domain):
     return dict(pole=body("pole"), hinge=dof("hinge"))
 
 
-def build(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0) -> DomainModel:
-    """Compile ``domain`` for MJX. ``tdmpc2`` / ``ctrl_scale``: see :func:`load_mj_model`."""
-    m = load_mj_model(domain, tdmpc2, ctrl_scale)
+def build(domain: str, tdmpc2: bool = False, ctrl_scale: float = 1.0,
+          **solver_options) -> DomainModel:
+    """Compile ``domain`` for MJX. ``tdmpc2``, ``ctrl_scale``, ``solver_options``: see
+    :func:`load_mj_model`."""
+    m = load_mj_model(domain, tdmpc2, ctrl_scale, **solver_options)
     dt = CONTROL_TIMESTEP[domain]
     n_sub = int(round(dt / m.opt.timestep))
     if abs(n_sub * m.opt.timestep - dt) > 1e-9:

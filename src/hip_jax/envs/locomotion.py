@@ -2,7 +2,7 @@
 
 The semantics are Gymnasium v5's (``gymnasium/envs/mujoco/*_v5.py``), with the model files loaded
 from the installed ``gymnasium`` package (``half_cheetah.xml``, ``hopper.xml``,
-``walker2d_v5.xml``: timestep, integrator and solver settings as they are):
+``walker2d_v5.xml``: timestep and integrator as they are; solver iterations below):
 
 ===============  ==========  ===========================  ==================================
 robot            frame skip  observation                  reward per environment step
@@ -35,6 +35,20 @@ A diverged physics state ends the episode: a NaN, an infinity or a value above 1
 non-finite observation or reward, sets ``done`` and ``info["nan"]`` to 1, the observation to
 zeros and the reward to 0.
 ``info`` holds ``task`` (the oracle vector), ``nan`` and ``x_velocity``.
+
+Solver options (``make(..., solver_iterations=, ls_iterations=, eulerdamp=)``,
+:mod:`hip_jax.envs.solver`) are set on the ``MjModel`` before ``mjx.put_model``:
+``opt.iterations`` (Newton solver iterations), ``opt.ls_iterations`` (line-search iterations per
+solver iteration; under ``vmap`` MJX runs all of them at every solver iteration) and MuJoCo's
+``mjDSBL_EULERDAMP`` flag (``eulerdamp=False`` sets it: joint damping is then integrated
+explicitly; only the Euler integrator reads it, so it changes HalfCheetah only, Hopper and
+Walker2d use RK4). 0 (the default) takes the robot's entry of :data:`SOLVER_DEFAULTS`
+(HalfCheetah 5/2, Hopper 4/2, Walker2d 5/2); ``solver_iterations=100, ls_iterations=50``
+(:data:`GYMNASIUM_SOLVER`, MuJoCo's defaults, which the model files keep) is Gymnasium's exact
+setting. The defaults were chosen with ``benchmarks/solver_deviation.py``
+(``benchmarks/RESULTS.md``, "MJX solver settings"): the fastest settings whose one-step deviation
+from Gymnasium v5 stays within the equivalence test's 1e-4 (``tests/test_envs_locomotion.py``);
+:data:`SOLVER_FAST` lists faster settings that exceed it, with their measured deviations.
 """
 
 from __future__ import annotations
@@ -49,6 +63,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from hip_jax.envs import solver
 from hip_jax.envs.base import State
 from hip_jax.envs.perturbations import PerturbationConfig, Perturbations, parse_config
 
@@ -87,6 +102,22 @@ ROBOTS = {
 }
 EPISODE_LENGTH = 1000
 
+GYMNASIUM_SOLVER = (100, 50)  # (opt.iterations, opt.ls_iterations): MuJoCo's, Gymnasium's
+# The robot's (iterations, ls_iterations) when make() is given 0 (module docstring). Measured
+# (benchmarks/solver_deviation.py, 400 Gymnasium states per robot): every state converges as at
+# 100/50 (max |obs| deviation 1.3e-8 HalfCheetah, 2.2e-15 Hopper, 3.8e-13 Walker2d); one
+# iteration less fails the 1e-4 test somewhere (HalfCheetah and Walker2d at 4, Hopper at 3), and
+# a single line-search iteration can stall the solver (4/1: HalfCheetah 0.25, Walker2d 2.7).
+SOLVER_DEFAULTS = {"halfcheetah": (5, 2), "hopper": (4, 2), "walker2d": (5, 2)}
+# Faster settings that exceed the 1e-4 tolerance, with the max |obs| deviation of one env step
+# from Gymnasium v5 measured over the same 400 states (most states match to 1e-14, a few, new
+# contacts, do not; benchmarks/RESULTS.md "MJX solver settings"):
+SOLVER_FAST = {
+    "halfcheetah": {(4, 2): 4.0e-3, (3, 4): 3.4e-1, (2, 4): 7.6, (1, 4): 16.0},
+    "hopper": {(3, 4): 1.5e-4, (2, 4): 2.5e-2, (1, 4): 3.7e-1},
+    "walker2d": {(4, 2): 1.8e-2, (3, 4): 7.3e-2, (2, 4): 1.3, (1, 4): 5.0},
+}
+
 
 def asset_path(xml: str) -> str:
     """The path of a model file inside the installed gymnasium package."""
@@ -111,13 +142,17 @@ class LocomotionEnv:
       name, spec, config: the robot name, its :class:`RobotSpec`, the perturbation config.
       observation_size, action_size, task_size, episode_length, dt: see ``base.Env``.
       perturbations: the :class:`Perturbations` of this robot (``task_slices``, ``nominal()``).
-      mj_model, mjx_model: the ``mujoco.MjModel`` and the base ``mjx.Model``.
+      mj_model, mjx_model: the ``mujoco.MjModel`` and the base ``mjx.Model`` (solver options in
+        ``opt``: ``iterations``, ``ls_iterations``, ``disableflags``).
     """
 
     def __init__(self, name: str, config: PerturbationConfig,
-                 episode_length: int = EPISODE_LENGTH):
+                 episode_length: int = EPISODE_LENGTH, solver_iterations: int = 0,
+                 ls_iterations: int = 0, eulerdamp: bool = True):
         self.name, self.spec, self.config = name, ROBOTS[name], config
         self.mj_model = mujoco.MjModel.from_xml_path(asset_path(self.spec.xml))
+        solver.apply(self.mj_model, *resolve_solver(name, solver_iterations, ls_iterations),
+                     eulerdamp)
         self.perturbations = Perturbations(config, self.mj_model, feet=self.spec.feet)
         local = jax.local_devices()[0]  # with several processes, jax.devices()[0] is not ours
         self.mjx_model = self.perturbations.prepare(
@@ -131,9 +166,10 @@ class LocomotionEnv:
         self.dt = float(m.opt.timestep) * self.spec.frame_skip
 
     def __repr__(self) -> str:
-        c = self.config
+        c, o = self.config, self.mj_model.opt
         return (f"LocomotionEnv({self.name!r}, perturbations={c.families}, "
-                f"schedule={c.schedule!r}, period={c.period})")
+                f"schedule={c.schedule!r}, period={c.period}, "
+                f"solver={o.iterations}/{o.ls_iterations})")
 
     def model(self, params: dict):
         """The ``mjx.Model`` in force for ``params`` (the base model when no family changes it)."""
@@ -218,16 +254,27 @@ class LocomotionEnv:
                      step=step, params=new_params, key=key, info=info)
 
 
+def resolve_solver(name: str, solver_iterations: int = 0, ls_iterations: int = 0):
+    """``(iterations, ls_iterations)`` in force for robot ``name``: 0 takes its default."""
+    default = SOLVER_DEFAULTS[name]
+    return int(solver_iterations) or default[0], int(ls_iterations) or default[1]
+
+
 def make(name: str, perturbations=(), schedule: str = "none", period: int = 200, *,
-         episode_length: int = EPISODE_LENGTH, **ranges) -> LocomotionEnv:
+         episode_length: int = EPISODE_LENGTH, solver_iterations: int = 0,
+         ls_iterations: int = 0, eulerdamp: bool = True, **ranges) -> LocomotionEnv:
     """A locomotion robot (one of :data:`ROBOTS`); see ``hip_jax.envs.make`` for the arguments.
 
     ``episode_length`` (environment steps before ``truncated``, default 1000) may be shortened.
+    ``solver_iterations`` / ``ls_iterations`` (ints >= 1; 0: :data:`SOLVER_DEFAULTS`) and
+    ``eulerdamp`` set the MuJoCo solver options (module docstring).
     """
     if name not in ROBOTS:
         raise ValueError(f"unknown robot {name!r}; allowed: {tuple(ROBOTS)}")
     if (isinstance(episode_length, bool) or not isinstance(episode_length, (int, np.integer))
             or episode_length <= 0):
         raise ValueError(f"episode_length={episode_length!r}: expected an int > 0")
+    solver.check(solver_iterations, ls_iterations, eulerdamp)
     config = parse_config(perturbations, schedule, period, **ranges)
-    return LocomotionEnv(name, config, episode_length)
+    return LocomotionEnv(name, config, episode_length, solver_iterations, ls_iterations,
+                         bool(eulerdamp))
