@@ -26,7 +26,8 @@ with RK4, which ignores the flag, so the setting is skipped for them).
 
 Timing: ``jax.jit(jax.vmap(env.step))`` in float32 (what training runs) for each batch of
 ``--batches``, stepped ``--timing-steps`` times from reset states with random actions after 3
-warm-up calls; the median milliseconds per call. Every program (one float64 deviation program
+warm-up calls; the median milliseconds per call (at batch 1 much of it the fixed cost of a call;
+``env_throughput.py --solver`` times scans of steps). Every program (one float64 deviation program
 and one per batch per setting) is compiled first, ``--compile-workers`` at once; the JAX
 persistent compilation cache makes reruns fast. Prints a markdown table; ``--out FILE`` also
 writes it to FILE (overwritten; RESULTS.md's section is edited by hand).

@@ -81,6 +81,6 @@ def test_documented_settings():
     1e-4, and 100/50 stays Gymnasium's."""
     assert locomotion.GYMNASIUM_SOLVER == (100, 50)
     for name, default in locomotion.SOLVER_DEFAULTS.items():
-        assert all(i >= 1 and ls >= 1 for i, ls in [default])
+        assert min(default) >= 1
         fast = locomotion.SOLVER_FAST[name]
         assert default not in fast and all(dev > 1e-4 for dev in fast.values())
