@@ -3,16 +3,17 @@ episode, where the episode-based protocol with its random initial context could 
 
 HiP-Dreamer, the ``smoke`` preset (4 environments per seed, small networks, 500-step episodes,
 40k environment steps, 25 updates per environment and 500-step epoch) with Dreamer v1's
-continuation model (``agent.pcont=true``), 2 seeds vmapped. A uniformly random policy falls
-after about 20 environment steps with a return of about 18 (healthy reward 1 per step).
+continuation model (``agent.pcont=true``), 2 seeds vmapped. A uniformly random policy on the
+same evaluation batch (4 episodes) falls after 47.5 environment steps on average, with a return
+of 55.4 (healthy reward 1 per step, plus forward progress).
 
 Measured on 2 CPU cores (2026-12-15, seeds 0 and 1, final evaluation of 4 episodes each at 40k
-steps): returns 88 and 130 (mean 109), lengths 49.5 and 67 environment steps (mean 58); over the
-last four evaluations (30k-40k) the seed mean stayed between 107 and 158. The same run without
-``pcont`` ended at 85 and 6 (mean 46; lengths 48 and 8.5): its imagination discounts past a fall
-as if the episode went on. The test asks for the mean final return to beat the random policy's
-by 40 (less than half the measured gap of about 90) and the mean final length to beat it by 15
-environment steps (measured gap about 38).
+steps), in the clean-clone `make test` with the default MJX solver settings (Hopper 4/2): returns
+88 and 156 (mean 122.2), lengths 49.5 and 110 environment steps (mean 79.8); at Gymnasium's 100/50
+the same seeds gave 88 and 130 (lengths 49.5 and 67). The same run without ``pcont`` ended at 85
+and 6 (lengths 48 and 8.5): its imagination discounts past a fall as if the episode went on.
+The test asks for the mean final return to beat the random policy's by 40 (measured gap 67) and
+the mean final length to beat it by 15 environment steps (measured gap 32).
 """
 
 from __future__ import annotations
@@ -36,6 +37,6 @@ def test_hip_dreamer_hopper_learns_to_stay_up(tmp_path):
     final_length = float(np.mean([rec["eval_length"] for rec in finals]))
     print(f"hopper smoke: final return {final_return:.1f} (random {random_return:.1f}), "
           f"length {final_length:.1f} env steps (random {random_length:.1f})")
-    assert random_length < 40.0  # the random policy falls early
+    assert random_length < 100.0  # the random policy falls long before the 500-step limit
     assert final_return > random_return + 40.0, (final_return, random_return)
     assert final_length > random_length + 15.0, (final_length, random_length)
