@@ -18,8 +18,9 @@ import hip_jax
 
 hip_jax.enable_compilation_cache()
 
-# measured in clean-clone `make test` runs (3 workers, 2 cores, 2026-12-14): learning 545-660 s,
-# trainer file ~700 s in all, sharding 220-325 s; every other test is under two minutes
+# measured in a clean-clone `make test` with an empty compilation cache (3 workers, 2 cores,
+# 2026-12-15, 31 min 49 s of tests): Hopper learning 1,277 s, HalfCheetah learning 883 s,
+# sharding 520 s, the trainer file's fixture 500 s; every other test is under four minutes
 LONGEST_FIRST = ("test_learning_hopper.py", "test_train.py", "test_learning.py",
                  "test_sharding.py")
 
