@@ -125,8 +125,7 @@ def test_continuation_model_learns_where_hopper_falls():
     def random_steps(key, n):
         buf = replay.init(n, 2 * steps + 2, env.observation_size, env.action_size,
                           env.task_size, cfg.seq_len)
-        col = trainer.new_collector(key, n)
-        buf = replay.begin(buf, trainer._first(col.env), jnp.ones((n,), bool))
+        buf, col = trainer.start_episodes(buf, key)
         return trainer.collect(None, buf, col, key, steps, "random")[0]
 
     @jax.jit

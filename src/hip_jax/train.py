@@ -133,13 +133,15 @@ class Trainer:
                             reward=jnp.zeros((n,)), terminal=jnp.zeros((n,)),
                             task=env.info["task"])
 
-    def new_collector(self, key: jax.Array, num: int | None = None) -> Collector:
-        """Fresh episodes in ``num`` (default ``num_envs``) collecting environments, with empty
-        acting states."""
-        n = self.config.train.num_envs if num is None else num
+    def start_episodes(self, buffer: replay.Buffer, key: jax.Array
+                       ) -> tuple[replay.Buffer, Collector]:
+        """Fresh episodes in every environment of ``buffer`` (its first rows written, any
+        running episode ended), with empty acting states: ``(buffer, collector)``."""
+        n = buffer.num_envs
         env = self._reset(jax.random.split(key, n))
-        return Collector(env, self.agent.init_policy_state(n), jnp.zeros((n,)),
-                         jnp.zeros((n,), jnp.int32))
+        buffer = replay.begin(buffer, self._first(env), jnp.ones((n,), bool))
+        return buffer, Collector(env, self.agent.init_policy_state(n), jnp.zeros((n,)),
+                                 jnp.zeros((n,), jnp.int32))
 
     def collect(self, agent_state: AgentState | None, buffer: replay.Buffer,
                 collector: Collector, key: jax.Array, steps: int, mode: str):
@@ -265,11 +267,9 @@ class Trainer:
         n = cfg.train.num_envs
         buffer = replay.init(n, self.capacity, self.env.observation_size,
                              self.env.action_size, self.env.task_size, cfg.agent.seq_len)
-        col = self.new_collector(env_key)
-        buffer = replay.begin(buffer, self._first(col.env), jnp.ones((n,), bool))
+        buffer, col = self.start_episodes(buffer, env_key)
         buffer, _, _ = self.collect(None, buffer, col, prefill_key, self.prefill_steps, "random")
-        col = self.new_collector(fresh_key)  # the agent starts on fresh episodes
-        buffer = replay.begin(buffer, self._first(col.env), jnp.ones((n,), bool))
+        buffer, col = self.start_episodes(buffer, fresh_key)  # the agent starts on fresh ones
         steps = jnp.asarray(n * self.prefill_steps * cfg.env.action_repeat, jnp.int32)
         return TrainState(agent_state, buffer, col, key, jnp.zeros((), jnp.int32), steps)
 
