@@ -22,14 +22,15 @@ import numpy as np
 import pytest
 
 from hip_jax import experiments, latents
-from hip_jax.diagnostics import evaluation_metrics, linear_r2, solve_spd
+from hip_jax.diagnostics import evaluation_metrics, heldout_r2, linear_r2, solve_spd
 from hip_jax.runner import Run
 from hip_jax.train import Trainer
 
 EXP = "pendulum_2"
 SEEDS = 2
-TASK_KEYS = {"task_r2", "task_var_start", "task_var_mid", "task_var_end"}
-EVAL_KEYS = {"eval_return", "eval_return_std", "eval_length", "eval_reward_mse"}
+TASK_KEYS = {"task_r2", "task_r2_in_sample", "task_var_start", "task_var_mid", "task_var_end"}
+EVAL_KEYS = {"eval_return", "eval_return_std", "eval_return_still", "eval_length",
+             "eval_reward_mse"}
 
 
 def read(path: Path) -> list[dict]:
@@ -95,6 +96,54 @@ def test_r2_on_planted_data():
     assert abs(float(batched[0]) - 1.0) < 1e-4 and float(batched[1]) < 0.1
 
 
+def _episodes(rng, per_episode, steps=40, jitter=0.05):
+    """Rows ``[steps * E]`` (time-major, like a flattened trace) of ``x`` that is
+    ``per_episode [E, D]`` plus small per-step noise, and their episode ids."""
+    e, d = per_episode.shape
+    x = per_episode[None] + jitter * rng.standard_normal((steps, e, d))
+    return x.reshape(-1, d), np.tile(np.arange(e), steps)
+
+
+def test_heldout_r2_on_planted_episodes():
+    """A task drawn per episode: the in-sample fit explains any l that merely differs between
+    episodes (8 episodes, 8 dimensions), the held-out fit only an l that tracks the task."""
+    rng = np.random.default_rng(2)
+    e, d, steps = 8, 8, 40
+    task = rng.uniform(-6, 6, (e, 1))
+    y = np.tile(task[None], (steps, 1, 1)).reshape(-1, 1)
+    w = np.ones(len(y))
+    planted, group = _episodes(rng, task @ rng.standard_normal((1, d)) + 1.0)
+    noise, _ = _episodes(rng, rng.standard_normal((e, d)))
+    f = lambda fn, x, *a: float(fn(jnp.asarray(x), jnp.asarray(y), jnp.asarray(w), *a))
+    assert f(heldout_r2, planted, jnp.asarray(group), e) > 0.999
+    assert f(linear_r2, noise) > 0.9  # the in-sample caveat
+    assert f(heldout_r2, noise, jnp.asarray(group), e) < 0.1
+    # a held-out episode is predicted by the others only: a row of it with NaN l elsewhere in
+    # the mask-0 rows changes nothing; an episode that is all masked out is not predicted
+    m = w.copy()
+    m[group == 3] = 0.0
+    bad = planted.copy()
+    bad[group == 3] = np.nan
+    keep = group != 3
+    a = float(heldout_r2(jnp.asarray(bad), jnp.asarray(y), jnp.asarray(m), jnp.asarray(group), e))
+    b = float(heldout_r2(jnp.asarray(planted[keep]), jnp.asarray(y[keep]), jnp.ones(keep.sum()),
+                         jnp.asarray(np.where(group[keep] > 3, group[keep] - 1, group[keep])),
+                         e - 1))
+    assert abs(a - b) < 1e-5
+    # the leave-one-out value of a fit with a single feature, against NumPy (float64)
+    x1 = planted[:, :1] + 0.5 * rng.standard_normal((len(y), 1))
+    press = 0.0
+    for g in range(e):
+        tr, te = group != g, group == g
+        design = np.concatenate([x1[tr], np.ones((tr.sum(), 1))], 1)
+        beta = np.linalg.lstsq(design, y[tr], rcond=None)[0]
+        press += ((y[te] - np.concatenate([x1[te], np.ones((te.sum(), 1))], 1) @ beta) ** 2).sum()
+    expected = 1.0 - press / ((y - y.mean()) ** 2).sum()
+    got = float(heldout_r2(jnp.asarray(x1), jnp.asarray(y), jnp.asarray(w), jnp.asarray(group),
+                           e, ridge=1e-7))
+    assert abs(got - expected) < 1e-3
+
+
 def test_metric_definitions_on_a_planted_trace():
     """Rewards arrive one step after the action: the prediction at step t is compared with the
     reward of step t - 1; steps after an episode's end and its first step are left out."""
@@ -113,7 +162,7 @@ def test_metric_definitions_on_a_planted_trace():
     assert m["task_var_start"] == 1.0
     assert m["task_var_mid"] == 1.5  # episode 0: step 1 (of 0..2); episode 1: step 0
     assert m["task_var_end"] == 2.0  # steps 2 and 0
-    assert m["task_r2"] == 0.0
+    assert m["task_r2"] == 0.0 and m["task_r2_in_sample"] == 0.0
     off = dict(trace, reward_pred=trace["reward_pred"].at[3, 0].add(2.0))
     assert float(evaluation_metrics(off, "none", 2)["eval_reward_mse"]) == 4.0 / 4
     assert set(evaluation_metrics(trace, "none", 2)) == {"eval_reward_mse"}
@@ -131,7 +180,7 @@ def _eval_shape(name: str, agent: str) -> dict:
 
 @pytest.mark.parametrize("name, agent, extra", [
     (EXP, "vanilla", set()), (EXP, "oracle", set()), (EXP, "hip", TASK_KEYS),
-    ("pendulum_swingup", "hip", TASK_KEYS - {"task_r2"}),  # no task vector: no R^2
+    ("pendulum_swingup", "hip", TASK_KEYS - {"task_r2", "task_r2_in_sample"}),  # no task vector
 ])
 def test_evaluation_keys_per_agent(name, agent, extra):
     shapes = _eval_shape(name, agent)
@@ -161,7 +210,8 @@ def test_every_evaluation_logs_the_diagnostics(hip_run):
                 else:
                     assert isinstance(rec[k], float) and math.isfinite(rec[k]), (k, rec)
         for rec in evaluated:
-            assert -1e-4 <= rec["task_r2"] <= 1.0 + 1e-4
+            assert -1e-4 <= rec["task_r2_in_sample"] <= 1.0 + 1e-4
+            assert rec["task_r2"] <= rec["task_r2_in_sample"] + 1e-3  # held out: can be < 0
             assert rec["eval_reward_mse"] >= 0.0
             # empty context at the first step: the prior; more transitions, less variance
             assert rec["task_var_start"] == pytest.approx(config.agent.task_prior_var)

@@ -105,14 +105,41 @@ def test_report_writes_csv_table_and_png(sweep, tmp_path):
     rows_md = [line for line in table.splitlines() if line.startswith("| hip")]
     assert len(rows_md) == 1
     finals = [_ret("hip", 0, 9), _ret("hip", 1, 9), _ret("hip", 2, 5)]
-    assert f"| hip | 3 | 6000-10000 | {analysis.iqm(finals):.1f} [" in rows_md[0]
-    assert "| dreamer | 2 | 10000 |" in table
+    # no diagnostics logged: "-" in their columns, no standing-still line
+    assert f"| hip | 3 | 6000-10000 | - | - | {analysis.iqm(finals):.1f} [" in rows_md[0]
+    assert "| dreamer | 2 | 10000 |" in table and "Standing still" not in table
+    assert hip2["final_task_r2"] == "" and hip2["final_eval_return_still"] == ""
 
     image = matplotlib.image.imread(paths["curves"])[..., :3]
     assert image.shape[0] > 300 and image.shape[1] > 500
     for color in ("C0", "C1"):  # both agents' lines are drawn
         rgb = np.array(matplotlib.colors.to_rgb(color))
         assert np.sum(np.all(np.abs(image - rgb) < 0.02, axis=-1)) > 100, color
+
+
+def test_report_carries_the_reference_and_the_diagnostics(tmp_path):
+    """eval_return_still, task_r2 and eval_reward_mse of the final evaluation reach the summary
+    and the table; the standing-still reference is drawn as a dashed grey line."""
+    run = tmp_path / "hip"
+    for seed in (0, 1):
+        (run / f"seed_{seed}").mkdir(parents=True)
+        records = [dict(epoch=e, env_steps=1000 * (e + 1), eval_return=100.0 * e + seed,
+                        eval_return_still=-500.0 - seed, task_r2=0.1 * e + 0.2 * seed,
+                        eval_reward_mse=1.0 / (e + 1)) for e in range(3)]
+        (run / f"seed_{seed}" / "metrics.jsonl").write_text(
+            "".join(json.dumps(r) + "\n" for r in records))
+    paths = plot.make_report(run, reps=100)
+    with open(paths["summary"], newline="") as f:
+        rows = {int(r["seed"]): r for r in csv.DictReader(f)}
+    assert float(rows[1]["final_task_r2"]) == pytest.approx(0.4)
+    assert float(rows[0]["final_eval_return_still"]) == -500.0
+    assert float(rows[0]["final_eval_reward_mse"]) == pytest.approx(1 / 3)
+    table = open(paths["table"]).read()
+    assert "| hip | 2 | 3000 | 0.3 | 0.333 |" in table
+    assert "Standing still (zero actions) on the same evaluation episodes: -500.5." in table
+    image = matplotlib.image.imread(paths["curves"])[..., :3]
+    per_row = np.all(np.abs(image - 0.4) < 0.1, axis=-1).sum(1)  # antialiased dashes
+    assert per_row.max() > 200 and np.argmax(per_row) > image.shape[0] // 2  # low on the axes
 
 
 def test_cli(sweep, tmp_path):

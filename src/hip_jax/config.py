@@ -235,6 +235,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 SCHEDULES = ("none", "inter", "intra")
 
 
+EVAL_TASKS = ("fixed", "random")
+
+
 def _check_int(owner: str, name: str, value: Any, low: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
         raise ValueError(f"{owner}.{name}={value!r} is invalid: allowed an integer >= {low}")
@@ -247,7 +250,9 @@ class EnvConfig:
     name: an entry of ``hip_jax.envs.names()``; perturbations: families (``hip_jax.envs``);
     schedule: ``"none"``, ``"inter"`` (resampled at every reset) or ``"intra"`` (also every
     ``period`` environment steps); ranges: ``((family, (low, high)), ...)`` overrides of the
-    paper's ranges. The name and families are checked against the registry by ``envs.make``
+    paper's ranges; levels: 0 (values continuous in their range, the paper) or k >= 2 (uniform
+    over k evenly spaced values of each range, ends included: a reduced task set). The name
+    and families are checked against the registry by ``envs.make``
     when the trainer is built, before anything compiles. MuJoCo solver options, passed to
     ``envs.make`` under the same names (``hip_jax.envs.solver``): solver_iterations,
     ls_iterations (0 = the environment's default, ``envs.locomotion.SOLVER_DEFAULTS``; 100 and 50
@@ -260,6 +265,7 @@ class EnvConfig:
     schedule: str = "none"
     period: int = 200
     ranges: tuple = ()
+    levels: int = 0
     action_repeat: int = 2
     solver_iterations: int = 0
     ls_iterations: int = 0
@@ -278,6 +284,10 @@ class EnvConfig:
                              f"{SCHEDULES}")
         _check_int("EnvConfig", "period", self.period, 1)
         _check_int("EnvConfig", "action_repeat", self.action_repeat, 1)
+        _check_int("EnvConfig", "levels", self.levels, 0)
+        if self.levels == 1:
+            raise ValueError("EnvConfig.levels=1 is invalid: allowed 0 (continuous values) or an "
+                             "integer >= 2")
         for name in ("solver_iterations", "ls_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
@@ -320,7 +330,11 @@ class TrainConfig:
     1,000). env_steps: the budget of environment steps (action repeat included, prefill
     included); the run ends with the epoch that reaches it. eval_every: epochs between
     evaluations (one compiled chunk). eval_episodes: X whole episodes, run in parallel, the
-    policy acting from the first step. context_warmup: the first ``context_size`` agent steps
+    policy acting from the first step. eval_tasks: ``"fixed"`` (the same evaluation episodes
+    for every agent, seed and evaluation: fixed keys, and the tasks spread over the task space,
+    ``Env.reset_evaluation``: target velocities at evenly spaced quantiles of their range, every
+    DMC task in turn) or ``"random"`` (fresh draws from the run's key at every evaluation).
+    context_warmup: the first ``context_size`` agent steps
     of every *collected* episode use uniform random actions (the paper's "initial context
     chunk collected using random actions"); off by default because robots that fall (Hopper,
     Walker2d) end 96-99% of their episodes within those 20 random actions, so their collected
@@ -338,6 +352,7 @@ class TrainConfig:
     env_steps: int = 1_000_000
     eval_every: int = 25
     eval_episodes: int = 10
+    eval_tasks: str = "fixed"
     context_warmup: bool = False
     episode_length: int = 0
     replay_steps: int = 0
@@ -350,6 +365,9 @@ class TrainConfig:
             _check_int("TrainConfig", name, getattr(self, name), 1)
         for name in ("epoch_steps", "episode_length", "replay_steps"):
             _check_int("TrainConfig", name, getattr(self, name), 0)
+        if self.eval_tasks not in EVAL_TASKS:
+            raise ValueError(f"TrainConfig.eval_tasks={self.eval_tasks!r} is invalid: allowed one "
+                             f"of {EVAL_TASKS}")
         if not isinstance(self.context_warmup, bool):
             raise ValueError(f"TrainConfig.context_warmup={self.context_warmup!r} is invalid: "
                              "allowed true or false")

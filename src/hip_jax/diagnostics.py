@@ -9,18 +9,20 @@ runs inside the seed-vmapped chunk and uses no LAPACK call, see :func:`solve_spd
 
 - ``task_r2`` (HiP-Dreamer, ``task_source="inferred"``, environments with a task vector,
   ``env.task_size > 0``): how much of the true task vector (the oracle ``info["task"]`` in force
-  at each step) a linear map, least squares with an intercept, from the posterior mean of ``l``
-  used at that step explains over the valid (alive) steps of the evaluation episodes:
-  ``1 - sum_k SSE_k / sum_k SST_k`` pooled over the task dimensions k whose value varies over
-  those steps (the others are left out; 0 when none varies, e.g. every episode drew the same
-  DMC skill). 1: the task is a linear function of ``l``; about 0: ``l`` carries no linear
-  information about it. The first step of an episode, whose ``l`` is the prior, counts like
-  any other step. It is an in-sample fit: where the task is drawn per episode (``inter``
-  schedules, DMC skills) the steps of one episode share one target, so the fit has about as
-  many independent targets as evaluation episodes, and with ``eval_episodes <= dim(l) + 1``
-  any ``l`` that merely differs between episodes (and is steady within them) scores near 1.
-  Read it against that bound, across training, or with more evaluation episodes than
-  dimensions of ``l``.
+  at each step) a linear map, ridge least squares with an intercept, from the posterior mean of
+  ``l`` used at that step explains over the valid (alive) steps of the evaluation episodes,
+  *held out by episode*: the steps of each episode are predicted by the map fitted on the other
+  episodes (leave one episode out), and ``1 - sum_k PRESS_k / sum_k SST_k`` is pooled over the
+  task dimensions k whose value varies over those steps (the others are left out; 0 when none
+  varies, e.g. every episode drew the same DMC skill). 1: the task is a linear function of
+  ``l`` that carries over to an episode the map has not seen; 0: no better than the mean task;
+  below 0: worse (an ``l`` that differs between episodes without tracking the task). The first
+  step of an episode, whose ``l`` is the prior, counts like any other step. Held out because
+  the in-sample fit is not a measure where the task is drawn per episode: the steps of one
+  episode share one target, so with ``eval_episodes <= dim(l) + 1`` any ``l`` that merely
+  differs between episodes would score near 1.
+- ``task_r2_in_sample``: the same fit evaluated on the steps it was fitted on (all episodes
+  together), for reference; it is an upper bound of ``task_r2`` up to the ridge.
 - ``task_var_start``, ``task_var_mid``, ``task_var_end`` (HiP-Dreamer, every environment): the
   variance of p(l | C) used at the first step (empty context: the prior), the middle step
   (``(length - 1) // 2``) and the last valid step of each evaluation episode, averaged over the
@@ -39,7 +41,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["evaluation_metrics", "linear_r2", "solve_spd"]
+__all__ = ["evaluation_metrics", "heldout_r2", "linear_r2", "solve_spd"]
 
 # Task dimensions whose sum of squares about the mean is below this fraction of their sum of
 # squares about zero count as constant (float32 rounding of the mean of a constant).
@@ -64,8 +66,41 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
     return jax.lax.fori_loop(0, n, body, m)[:, n:]
 
 
+def _fit(x: jax.Array, y: jax.Array, w: jax.Array, ridge: float):
+    """Ridge least squares with intercept of ``y`` on ``x`` over the rows of weight ``w`` (0/1);
+    ``predict(x) -> y`` of the fitted map. ``x`` is standardised on those rows first."""
+    n = jnp.maximum(w.sum(), 1.0)
+    wc = w[:, None]
+    mx, my = (wc * x).sum(0) / n, (wc * y).sum(0) / n
+    scale = jnp.maximum(jnp.sqrt((((x - mx) * wc) ** 2).sum(0) / n), 1e-6)
+    xs = (x - mx) / scale * wc
+    gram = xs.T @ xs + ridge * n * jnp.eye(x.shape[1], dtype=jnp.float32)
+    beta = solve_spd(gram, xs.T @ ((y - my) * wc))
+    return lambda x_new: my + ((x_new - mx) / scale) @ beta
+
+
+def _clean(x, y, mask):
+    w = (mask > 0).astype(jnp.float32)
+    x = jnp.where(w[:, None] > 0, x.astype(jnp.float32), 0.0)
+    y = jnp.where(w[:, None] > 0, y.astype(jnp.float32), 0.0)
+    return x, y, w
+
+
+def _pooled(y: jax.Array, w: jax.Array, sse: jax.Array) -> jax.Array:
+    """``1 - sum_k sse_k / sum_k sst_k`` over the dimensions of ``y`` that vary on rows ``w``."""
+    wc = w[:, None]
+    n = jnp.maximum(w.sum(), 1.0)
+    sst = (((y - (wc * y).sum(0) / n) * wc) ** 2).sum(0)
+    varies = sst > CONSTANT_TOL * jnp.maximum((y ** 2 * wc).sum(0), 1e-30)
+    sst_total = jnp.sum(jnp.where(varies, sst, 0.0))
+    sse_total = jnp.sum(jnp.where(varies, sse, 0.0))
+    return jnp.where(sst_total > 0, 1.0 - sse_total / jnp.where(sst_total > 0, sst_total, 1.0),
+                     0.0)
+
+
 def linear_r2(x: jax.Array, y: jax.Array, mask: jax.Array, ridge: float = 1e-5) -> jax.Array:
-    """Pooled R^2 of the least-squares fit (with intercept) of ``y [N, K]`` on ``x [N, D]``.
+    """Pooled in-sample R^2 of the least-squares fit (with intercept) of ``y [N, K]`` on
+    ``x [N, D]``.
 
     Only the rows where ``mask [N]`` is nonzero count (the others may hold anything, NaN
     included). ``1 - sum_k SSE_k / sum_k SST_k`` over the dimensions of ``y`` that vary over
@@ -73,23 +108,30 @@ def linear_r2(x: jax.Array, y: jax.Array, mask: jax.Array, ridge: float = 1e-5) 
     and ``ridge * rows`` added to the diagonal of the normal equations, so constant or collinear
     columns of ``x`` are harmless.
     """
-    w = (mask > 0).astype(jnp.float32)
-    n = jnp.maximum(w.sum(), 1.0)
-    wc = w[:, None]
-    x = jnp.where(wc > 0, x.astype(jnp.float32), 0.0)
-    y = jnp.where(wc > 0, y.astype(jnp.float32), 0.0)
-    xc = (x - (wc * x).sum(0) / n) * wc
-    yc = (y - (wc * y).sum(0) / n) * wc
-    xs = xc / jnp.maximum(jnp.sqrt((xc ** 2).sum(0) / n), 1e-6)
-    gram = xs.T @ xs + ridge * n * jnp.eye(x.shape[1], dtype=jnp.float32)
-    beta = solve_spd(gram, xs.T @ yc)
-    sse = ((yc - xs @ beta) ** 2 * wc).sum(0)
-    sst = (yc ** 2).sum(0)
-    varies = sst > CONSTANT_TOL * jnp.maximum((y ** 2 * wc).sum(0), 1e-30)
-    sst_total = jnp.sum(jnp.where(varies, sst, 0.0))
-    sse_total = jnp.sum(jnp.where(varies, sse, 0.0))
-    return jnp.where(sst_total > 0, 1.0 - sse_total / jnp.where(sst_total > 0, sst_total, 1.0),
-                     0.0)
+    x, y, w = _clean(x, y, mask)
+    sse = (((y - _fit(x, y, w, ridge)(x)) ** 2) * w[:, None]).sum(0)
+    return _pooled(y, w, sse)
+
+
+def heldout_r2(x: jax.Array, y: jax.Array, mask: jax.Array, group: jax.Array, num_groups: int,
+               ridge: float = 1e-3) -> jax.Array:
+    """Pooled leave-one-group-out R^2 of the ridge fit of ``y [N, K]`` on ``x [N, D]``.
+
+    ``group [N]``: int in ``[0, num_groups)`` (the evaluation episode of each row). The rows of
+    group g are predicted by the map fitted on the valid rows of the other groups; the squared
+    errors of these predictions (PRESS) replace the SSE of :func:`linear_r2`, whose SST (about
+    the mean of all valid rows) and conventions it shares. It can be negative. ``ridge`` is
+    larger than :func:`linear_r2`'s because a fit on few episodes is underdetermined.
+    """
+    x, y, w = _clean(x, y, mask)
+
+    def press(g):
+        held = (group == g).astype(jnp.float32) * w
+        predict = _fit(x, y, w - held, ridge)
+        return (((y - predict(x)) ** 2) * held[:, None]).sum(0)
+
+    sse = jax.vmap(press)(jnp.arange(num_groups)).sum(0)
+    return _pooled(y, w, sse)
 
 
 def _at_step(x: jax.Array, index: jax.Array) -> jax.Array:
@@ -121,5 +163,9 @@ def evaluation_metrics(trace: dict, task_source: str, task_size: int) -> dict:
         out[f"task_var_{name}"] = jnp.mean(_at_step(var, index))
     if task_size > 0:
         flat = lambda v: v.reshape((-1,) + v.shape[2:])
-        out["task_r2"] = linear_r2(flat(trace["task_input"]), flat(trace["task"]), flat(alive))
+        x, y, w = flat(trace["task_input"]), flat(trace["task"]), flat(alive)
+        episodes = alive.shape[1]
+        group = jnp.broadcast_to(jnp.arange(episodes), alive.shape).reshape(-1)
+        out["task_r2"] = heldout_r2(x, y, w, group, episodes)
+        out["task_r2_in_sample"] = linear_r2(x, y, w)
     return out

@@ -29,7 +29,7 @@ from hip_jax.config import AgentConfig, Config, EnvConfig, TrainConfig
 AGENTS = {"hip": "inferred", "vanilla": "none", "oracle": "oracle"}
 PRESETS = ("paper", "smoke", "tiny")
 _ENTRY_KEYS = {"description", "paper", "env", "perturbations", "schedule", "period", "ranges",
-               "env_steps", "action_repeat", "agent", "train", "agents"}
+               "levels", "env_steps", "action_repeat", "agent", "train", "agents"}
 
 # What the smaller presets change on top of an entry (the agent sizes come from AgentConfig).
 _PRESET_AGENT = {"paper": "paper", "smoke": "smoke", "tiny": "tiny"}
@@ -84,6 +84,7 @@ def _entry(name: str, entry: dict, source: str) -> Experiment:
     env = EnvConfig(name=entry["env"], perturbations=tuple(entry.get("perturbations", ())),
                     schedule=entry.get("schedule", "none"), period=entry.get("period", 200),
                     ranges=tuple((k, tuple(v)) for k, v in entry.get("ranges", {}).items()),
+                    levels=entry.get("levels", 0),
                     action_repeat=entry.get("action_repeat", 2))
     train = TrainConfig(**{"env_steps": entry.get("env_steps", 1_000_000),
                            **entry.get("train", {})})

@@ -7,8 +7,14 @@ and writes, next to ``FILE`` (default ``DIR/curves.png``):
   with its 95% stratified-bootstrap band (:mod:`hip_jax.analysis`; the paper's Section 4 curves
   average 10 seeds);
 - ``summary.csv``: one row per (agent, seed): epochs logged, env steps, final and best evaluation
-  return;
-- ``final_table.md``: IQM, mean and median of the seeds' final evaluation returns with 95% CIs.
+  return, and at the final evaluation the return of standing still on the same episodes
+  (``eval_return_still``), the task diagnostics ``task_r2`` (HiP-Dreamer) and the reward
+  model's error ``eval_reward_mse`` (empty where a run did not log them);
+- ``final_table.md``: IQM, mean and median of the seeds' final evaluation returns with 95% CIs,
+  the mean final ``task_r2`` and ``eval_reward_mse`` per agent, and the standing-still return.
+
+The curves carry the standing-still reference (zero actions on the evaluation episodes, the
+mean over every logged ``eval_return_still``) as a dashed line.
 
 ``DIR`` is a run folder (``DIR/seed_<k>/metrics.jsonl``; the agent is named after the folder) or
 any folder above run folders, e.g. a sweep (``DIR/<agent>/seed_<k>/...``; agents are named by
@@ -60,7 +66,12 @@ SUMMARY_COLUMNS = (
     "final_eval_return",
     "best_eval_return",
     "n_evals",
+    "final_eval_return_still",
+    "final_task_r2",
+    "final_eval_reward_mse",
 )
+# metrics of the final evaluation that the summary reports (column final_<key>)
+FINAL_KEYS = ("eval_return_still", "task_r2", "eval_reward_mse")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,14 +135,31 @@ def find_runs(directory: str | os.PathLike) -> list[AgentRuns]:
     return runs
 
 
-def _evals(records: Sequence[dict]) -> dict[float, float]:
-    """env_steps -> eval_return of the epochs that evaluated (a repeated step keeps the last)."""
+def _evals(records: Sequence[dict], key: str = "eval_return") -> dict[float, float]:
+    """env_steps -> ``key`` (default eval_return) of the epochs that evaluated (a repeated step
+    keeps the last)."""
     out = {}
     for r in records:
-        ret = _number(r.get("eval_return"))
+        ret = _number(r.get(key))
         if ret is not None:
             out[float(r["env_steps"])] = ret
     return out
+
+
+def _final(records: Sequence[dict], key: str) -> float | None:
+    """``key`` at the last evaluation (None when that evaluation did not log it)."""
+    evals = _evals(records)
+    if not evals:
+        return None
+    return _evals(records, key).get(max(evals))
+
+
+def still_reference(runs: Sequence[AgentRuns]) -> float | None:
+    """The mean of every logged ``eval_return_still`` (standing still on the evaluation
+    episodes); None when no run logged it."""
+    values = [v for run in runs for recs in run.records.values()
+              for v in _evals(recs, "eval_return_still").values()]
+    return float(np.mean(values)) if values else None
 
 
 def eval_matrix(run: AgentRuns) -> tuple[np.ndarray, np.ndarray, list[int]]:
@@ -163,6 +191,7 @@ def summary_rows(runs: Sequence[AgentRuns]) -> list[dict]:
                     "final_eval_return": None if last is None else evals[last],
                     "best_eval_return": max(evals.values()) if evals else None,
                     "n_evals": len(evals),
+                    **{f"final_{k}": _final(records, k) for k in FINAL_KEYS},
                 }
             )
     return rows
@@ -199,6 +228,10 @@ def plot_curves(
         ax.plot(steps, curve.point, color=color, label=label, marker="." if steps.size < 3 else "")
         ax.fill_between(steps, curve.low, curve.high, color=color, alpha=0.2, linewidth=0)
         drawn += 1
+    still = still_reference(runs)
+    if drawn and still is not None:
+        ax.axhline(still, color="0.4", linestyle="--", linewidth=1.0,
+                   label=f"standing still ({still:.0f})")
     if drawn:
         ax.legend(loc="best", fontsize="small")
     else:
@@ -235,13 +268,24 @@ def write_final_table(
     text = "# Final performance\n\n"
     if scores:
         rows = analysis.final_table(scores, reps=reps, seed=seed)
+        by_agent = {run.agent: run for run in runs}
         for row in rows:
             row["Env steps"] = steps[row["agent"]]
+            for key, column in (("task_r2", "task R^2"), ("eval_reward_mse", "reward MSE")):
+                values = [v for v in (_final(r, key) for r in
+                                      by_agent[row["agent"]].records.values()) if v is not None]
+                row[column] = f"{np.mean(values):.3g}" if values else "-"
         text += (
             "Final evaluation return per seed (its last evaluation); "
-            f"{reps} stratified bootstrap resamples.\n\n"
-            + analysis.markdown_table(rows, extra_columns=("Env steps",))
+            f"{reps} stratified bootstrap resamples. task R^2 (held out by episode) and reward "
+            "MSE: means over seeds at the final evaluation.\n\n"
+            + analysis.markdown_table(rows, extra_columns=("Env steps", "task R^2",
+                                                           "reward MSE"))
         )
+        still = still_reference(runs)
+        if still is not None:
+            text += (f"\nStanding still (zero actions) on the same evaluation episodes: "
+                     f"{still:.1f}.\n")
     else:
         text += "No evaluation returns yet.\n"
     with open(path, "w", encoding="utf-8") as f:

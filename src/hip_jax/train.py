@@ -19,7 +19,9 @@ steps, as Dreamer v1 counts them:
    are those of the episodes that ended in it.
 3. **Evaluation** (lines 39-43) at the end of every chunk: ``eval_episodes`` whole episodes in
    parallel with the posterior mean of ``l`` and no exploration noise, the policy acting from
-   the first step (``l`` from the masked, at first empty, context: the prior). Besides the
+   the first step (``l`` from the masked, at first empty, context: the prior), by default on a
+   fixed set of episodes whose tasks cover the task space (``TrainConfig.eval_tasks``), next to
+   the return of zero actions on the same episodes (``eval_return_still``). Besides the
    return and length it reports the diagnostics of :mod:`hip_jax.diagnostics` (the reward
    model's error on these episodes; for HiP-Dreamer how well ``l`` explains the true task,
    ``task_r2``, and the posterior variance of ``l`` over an episode), and at the end of a run
@@ -45,7 +47,10 @@ from hip_jax.diagnostics import evaluation_metrics
 from hip_jax.envs.base import State
 from hip_jax.envs.wrappers import BatchedEnv
 
-MODES = ("random", "explore", "eval")
+MODES = ("random", "explore", "eval", "still")
+# The key of the fixed evaluation episodes (``TrainConfig.eval_tasks="fixed"``): the same for
+# every agent, seed and evaluation.
+EVAL_SEED = 20261215
 
 
 @struct.dataclass
@@ -87,7 +92,7 @@ class Trainer:
             options.update(perturbations=e.perturbations, schedule=e.schedule, period=e.period)
         # MuJoCo solver options (hip_jax.envs.solver): only those that differ from the defaults
         for name, default in (("solver_iterations", 0), ("ls_iterations", 0),
-                              ("eulerdamp", True)):
+                              ("eulerdamp", True), ("levels", 0)):
             if getattr(e, name, default) != default:
                 options[name] = getattr(e, name)
         env = envs.make(e.name, **options)
@@ -111,6 +116,9 @@ class Trainer:
         self._reset = flat_vmap(lambda keys: self._benv(keys.shape[0], True).reset_keys(keys))
         self._step = flat_vmap(lambda s, a: self._benv(a.shape[0], True).step(s, a))
         self._step_frozen = flat_vmap(lambda s, a: self._benv(a.shape[0], False).step(s, a))
+        count = t.eval_episodes
+        self._reset_eval = flat_vmap(
+            lambda keys: self._benv(keys.shape[0], False).reset_evaluation(keys, count))
 
     def _benv(self, num: int, auto_reset: bool) -> BatchedEnv:
         """The batched wrapper for ``num`` environments, built once per size."""
@@ -190,11 +198,27 @@ class Trainer:
             step, (buffer, collector), jax.random.split(key, steps))
         return buffer, collector, dict(episodes=count.sum(), ret=ret.sum(), length=length.sum())
 
+    def evaluation_starts(self, key: jax.Array, num: int, tasks: str) -> State:
+        """The first states of ``num`` evaluation episodes: ``tasks="random"`` draws them from
+        ``key``; ``"fixed"`` gives the fixed set of ``TrainConfig.eval_tasks`` (key
+        :data:`EVAL_SEED`, tasks spread over the task space; ``num`` must be
+        ``eval_episodes``), whatever ``key``."""
+        if tasks == "random":
+            return self._reset(jax.random.split(key, num))
+        if tasks != "fixed" or num != self.config.train.eval_episodes:
+            raise ValueError(f"evaluation_starts: tasks={tasks!r}, num={num} is invalid: allowed "
+                             f"'random', or 'fixed' with num={self.config.train.eval_episodes}")
+        typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+        base = jax.random.key(EVAL_SEED) if typed else jax.random.PRNGKey(EVAL_SEED)
+        return self._reset_eval(jax.random.split(base, num))
+
     def run_episodes(self, agent_state: AgentState | None, key: jax.Array, num: int,
-                     mode: str = "eval", trace: bool = False):
+                     mode: str = "eval", trace: bool = False, tasks: str = "random"):
         """``num`` whole episodes in parallel (no auto-reset), the policy acting from the first
         step: ``(returns [num], lengths [num] in agent steps)``. ``mode``: "eval" (posterior
-        mean of ``l``, no noise), "explore" or "random" (``agent_state`` may then be None).
+        mean of ``l``, no noise), "explore", "random" (uniform actions) or "still" (zero
+        actions: the standing-still reference; ``agent_state`` may be None for these two).
+        ``tasks``: the episodes' starts, :meth:`evaluation_starts`.
 
         ``trace=True`` (not with "random") adds a third output, the per-step record of the
         episodes, time-major ``[T + 1, num, ...]`` with ``T = episode_steps``: ``alive`` (1
@@ -210,12 +234,12 @@ class Trainer:
         """
         if mode not in MODES:
             raise ValueError(f"run_episodes: mode={mode!r} is invalid: allowed one of {MODES}")
-        if trace and mode == "random":
-            raise ValueError("run_episodes: trace=True is invalid with mode='random': allowed "
+        if trace and mode in ("random", "still"):
+            raise ValueError(f"run_episodes: trace=True is invalid with mode={mode!r}: allowed "
                              "'eval' or 'explore'")
         agent, a_size = self.agent, self.env.action_size
         reset_key, loop_key = jax.random.split(key)
-        env = self._reset(jax.random.split(reset_key, num))
+        env = self.evaluation_starts(reset_key, num, tasks)
         ps = agent.init_policy_state(num)
         steps = self.episode_steps
 
@@ -227,6 +251,8 @@ class Trainer:
             record = {}
             if mode == "random":
                 action = jax.random.uniform(rand_key, (num, a_size), minval=-1.0, maxval=1.0)
+            elif mode == "still":
+                action = jnp.zeros((num, a_size))
             else:
                 ps, action, info = agent.act_with_info(agent_state, ps, env.obs,
                                                        env.info["task"], act_key, mode)
@@ -303,12 +329,18 @@ class Trainer:
         return ts, metrics
 
     def evaluate(self, ts: TrainState, key: jax.Array) -> dict:
-        """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes, and
+        """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes
+        (``TrainConfig.eval_tasks``), the return of zero actions on the same episodes
+        (``eval_return_still``: standing still, the reference a curve is read against), and
         the diagnostics of :func:`hip_jax.diagnostics.evaluation_metrics` (``eval_reward_mse``;
         ``task_var_*`` and, with a task vector, ``task_r2`` for HiP-Dreamer)."""
-        returns, lengths, record = self.run_episodes(ts.agent, key,
-                                                     self.config.train.eval_episodes, trace=True)
+        t = self.config.train
+        returns, lengths, record = self.run_episodes(ts.agent, key, t.eval_episodes, trace=True,
+                                                     tasks=t.eval_tasks)
+        # the same starts: the same reset key (split inside run_episodes), no policy
+        still, _ = self.run_episodes(None, key, t.eval_episodes, "still", tasks=t.eval_tasks)
         return dict(eval_return=returns.mean(), eval_return_std=returns.std(),
+                    eval_return_still=still.mean(),
                     eval_length=lengths.mean() * self.config.env.action_repeat,
                     **evaluation_metrics(record, self.config.agent.task_source,
                                          self.env.task_size))
@@ -324,8 +356,9 @@ class Trainer:
         reward that arrived with the step's observation, 0 at the first step) and
         ``reward_pred`` (the reward model's prediction of it).
         """
-        _, _, rec = self.run_episodes(agent_state, key, self.config.train.eval_episodes,
-                                      trace=True)
+        t = self.config.train
+        _, _, rec = self.run_episodes(agent_state, key, t.eval_episodes, trace=True,
+                                      tasks=t.eval_tasks)
         arrived = jnp.concatenate([jnp.zeros_like(rec["reward"][:1]), rec["reward"][:-1]])
         out = dict(valid=rec["alive"], h=rec["deter"], s=rec["stoch"], task=rec["task"],
                    reward=arrived, reward_pred=rec["reward_pred"])

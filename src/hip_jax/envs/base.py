@@ -61,4 +61,10 @@ class Env(Protocol):
 
     def reset(self, key: jax.Array) -> State: ...
 
+    def reset_evaluation(self, key: jax.Array, index: jax.Array, count: int) -> State:
+        """Episode ``index`` of a fixed set of ``count`` evaluation episodes, whose tasks cover
+        the task space (target velocities spread over their range, every DMC task); with the
+        same keys, the same episodes for every agent and every evaluation."""
+        ...
+
     def step(self, state: State, action: jax.Array) -> State: ...

@@ -98,6 +98,11 @@ class DMCEnv:
         k_task, k_rest = jax.random.split(key)
         return self.reset_to_task(k_rest, self.sample_task(k_task))
 
+    def reset_evaluation(self, key: jax.Array, index: jax.Array, count: int) -> State:
+        """Episode ``index`` of a fixed evaluation set of ``count``: task ``index mod
+        len(tasks)``, so every task is played when ``count >= len(tasks)``."""
+        return self.reset_to_task(jax.random.split(key)[1], jnp.asarray(index) % len(self.tasks))
+
     def reset_to_task(self, key: jax.Array, task) -> State:
         """A new episode of task id ``task`` (int in [0, len(tasks)); traced values are clipped)."""
         if isinstance(task, (int, np.integer)) and not 0 <= task < len(self.tasks):

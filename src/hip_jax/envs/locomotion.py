@@ -198,8 +198,17 @@ class LocomotionEnv:
 
     def reset(self, key: jax.Array) -> State:
         """A new episode: fresh perturbation values and Gymnasium's reset noise."""
+        return self._reset(key, self.perturbations.sample)
+
+    def reset_evaluation(self, key: jax.Array, index: jax.Array, count: int) -> State:
+        """Episode ``index`` of a fixed evaluation set of ``count``: the perturbation values of
+        ``Perturbations.spread`` (target velocities spread over their range), the rest as
+        :meth:`reset` draws it from ``key``."""
+        return self._reset(key, lambda k: self.perturbations.spread(k, index, count))
+
+    def _reset(self, key: jax.Array, draw) -> State:
         k_state, k_params, k_qpos, k_qvel = jax.random.split(key, 4)
-        params = self.perturbations.sample(k_params)
+        params = draw(k_params)
         m, noise = self.mjx_model, self.spec.reset_noise
         qpos = m.qpos0 + jax.random.uniform(k_qpos, (m.nq,), minval=-noise, maxval=noise)
         if self.spec.normal_qvel_noise:
@@ -262,7 +271,8 @@ def resolve_solver(name: str, solver_iterations: int = 0, ls_iterations: int = 0
 
 def make(name: str, perturbations=(), schedule: str = "none", period: int = 200, *,
          episode_length: int = EPISODE_LENGTH, solver_iterations: int = 0,
-         ls_iterations: int = 0, eulerdamp: bool = True, **ranges) -> LocomotionEnv:
+         ls_iterations: int = 0, eulerdamp: bool = True, levels: int = 0,
+         **ranges) -> LocomotionEnv:
     """A locomotion robot (one of :data:`ROBOTS`); see ``hip_jax.envs.make`` for the arguments.
 
     ``episode_length`` (environment steps before ``truncated``, default 1000) may be shortened.
@@ -275,6 +285,6 @@ def make(name: str, perturbations=(), schedule: str = "none", period: int = 200,
             or episode_length <= 0):
         raise ValueError(f"episode_length={episode_length!r}: expected an int > 0")
     solver.check(solver_iterations, ls_iterations, eulerdamp)
-    config = parse_config(perturbations, schedule, period, **ranges)
+    config = parse_config(perturbations, schedule, period, levels, **ranges)
     return LocomotionEnv(name, config, episode_length, solver_iterations, ls_iterations,
                          bool(eulerdamp))

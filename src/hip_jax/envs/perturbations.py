@@ -18,7 +18,9 @@ family              ``params[family]``            effect (Appendix C.1 / C.2)
 ``target_velocity`` ``[]`` m/s                    target x-velocity of the reward
 ==================  ============================  ===========================================
 
-Values are uniform in each family's range (:data:`DEFAULT_RANGES`, the paper's, overridable).
+Values are uniform in each family's range (:data:`DEFAULT_RANGES`, the paper's, overridable),
+or, with ``levels = k >= 2``, uniform over k evenly spaced values of the range, its ends
+included (a reduced task set: ``target_velocity=(-2, 2)`` with ``levels=2`` draws -2 or 2 m/s).
 ``mass`` draws a random subset of the bodies (``mass_subset="random"``: a size ``k`` uniform in
 ``1..nbody-1``, then ``k`` distinct bodies uniformly; ``"all"``: every body) and an independent
 scale per chosen body. The oracle task vector (``State.info["task"]``) concatenates the flattened
@@ -45,6 +47,12 @@ Schedules (section 4 of the paper): ``none`` (no family allowed: the nominal rob
 (drawn at reset, fixed within the episode), ``intra`` (drawn at reset and again whenever the
 episode's step counter reaches a multiple of ``period``, so the values in force for environment
 steps ``[j * period, (j + 1) * period)`` are constant and change at every boundary).
+
+Evaluation sets. :meth:`Perturbations.spread` gives episode ``index`` of a fixed set of
+``count`` evaluation episodes values that cover the task space where that is well defined: a
+scalar family (``target_velocity``) takes the ``index``-th of ``count`` evenly spaced quantiles
+of its range (with levels: level ``index mod k``), ``actuator`` disables actuator ``index mod
+nu``; the vector-valued families are drawn from the episode's key as at any reset.
 """
 
 from __future__ import annotations
@@ -81,6 +89,7 @@ class PerturbationConfig:
     period: int = 200
     ranges: tuple[tuple[str, tuple[float, float]], ...] = ()
     mass_subset: str = "random"
+    levels: int = 0
 
     def range(self, family: str) -> tuple[float, float]:
         return dict(self.ranges)[family]
@@ -104,13 +113,16 @@ def _parse_range(name: str, value) -> tuple[float, float]:
     return low, high
 
 
-def parse_config(perturbations=(), schedule="none", period=200, **options) -> PerturbationConfig:
+def parse_config(perturbations=(), schedule="none", period=200, levels=0,
+                 **options) -> PerturbationConfig:
     """Validates the perturbation arguments of ``make``; every error is a ``ValueError``.
 
     Args:
       perturbations: family names (one string or an iterable of them), from :data:`FAMILIES`.
       schedule: one of :data:`SCHEDULES`; ``"none"`` allows no family.
       period: environment steps between intra-episode resamples, an int > 0.
+      levels: 0 (values continuous in the range) or k >= 2 (uniform over k evenly spaced values
+        of the range, ends included).
       **options: ``<family>=(low, high)`` to override a range of :data:`DEFAULT_RANGES`, and
         ``mass_subset`` (one of :data:`MASS_SUBSETS`); only for families that are requested.
     """
@@ -149,7 +161,10 @@ def parse_config(perturbations=(), schedule="none", period=200, **options) -> Pe
     subset = options.get("mass_subset", "random")
     if subset not in MASS_SUBSETS:
         raise _bad("mass_subset", subset, MASS_SUBSETS)
-    return PerturbationConfig(families, schedule, int(period), ranges, subset)
+    if (isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0
+            or levels == 1):
+        raise ValueError(f"levels={levels!r}: expected 0 (continuous values) or an int >= 2")
+    return PerturbationConfig(families, schedule, int(period), ranges, subset, int(levels))
 
 
 def _tree_where(cond, new, old):
@@ -266,6 +281,13 @@ class Perturbations:
         }
         return {f: jnp.asarray(values[f], dtype=float) for f in self.families}
 
+    def _uniform(self, key: jax.Array, shape, low: float, high: float) -> jax.Array:
+        """Uniform in ``[low, high]``, or over the config's evenly spaced levels of it."""
+        k = self.config.levels
+        if k >= 2:
+            return low + (high - low) * jax.random.randint(key, shape, 0, k).astype(float) / (k - 1)
+        return jax.random.uniform(key, shape, minval=low, maxval=high)
+
     def sample(self, key: jax.Array) -> dict:
         """Draws every family's values (a dict keyed by family)."""
         out = {}
@@ -273,8 +295,7 @@ class Perturbations:
         for f in self.families:
             k = keys[f]
             low, high = self.config.range(f) if f in DEFAULT_RANGES else (0.0, 1.0)
-            uni = lambda shape, k=k, low=low, high=high: jax.random.uniform(
-                k, shape, minval=low, maxval=high)
+            uni = lambda shape, k=k, low=low, high=high: self._uniform(k, shape, low, high)
             if f == "wind":
                 out[f] = uni((self.nbody, 3))
             elif f == "joint":
@@ -283,7 +304,7 @@ class Perturbations:
                 out[f] = jax.nn.one_hot(jax.random.randint(k, (), 0, self.nu), self.nu)
             elif f == "mass":
                 k1, k2, k3 = jax.random.split(k, 3)
-                scale = jax.random.uniform(k1, (self.nbody,), minval=low, maxval=high)
+                scale = self._uniform(k1, (self.nbody,), low, high)
                 if self.config.mass_subset == "all":
                     chosen = jnp.ones((self.nbody,), bool)
                 else:
@@ -294,6 +315,21 @@ class Perturbations:
                 out[f] = uni((len(self._feet),))
             else:
                 out[f] = uni(())
+        return out
+
+    def spread(self, key: jax.Array, index: jax.Array, count: int) -> dict:
+        """The values of episode ``index`` (int, may be traced) of a fixed evaluation set of
+        ``count`` episodes (module docstring): :meth:`sample` with the scalar and one-hot
+        families spread over their range instead of drawn."""
+        out = self.sample(key)
+        index = jnp.asarray(index)
+        if "target_velocity" in self.families:
+            low, high = self.config.range("target_velocity")
+            k = self.config.levels
+            q = (index % k) / (k - 1) if k >= 2 else (index + 0.5) / count
+            out["target_velocity"] = (low + (high - low) * q).astype(out["target_velocity"].dtype)
+        if "actuator" in self.families:
+            out["actuator"] = jax.nn.one_hot(index % self.nu, self.nu)
         return out
 
     def task(self, params: dict) -> jax.Array:

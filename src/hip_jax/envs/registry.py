@@ -40,7 +40,8 @@ def make(name: str, perturbations=(), schedule: str = "none", period: int = 200,
       **ranges: ``<family>=(low, high)`` overrides of the paper's ranges
         (``wind=(-10, 10)`` N, ``joint=(-20, 20)`` Nm, ``mass=(0.1, 2.5)``,
         ``friction=(0.1, 3.9)``, ``target_velocity=(-6, 6)`` m/s); ``mass_subset``
-        (``"random"`` or ``"all"``); ``episode_length`` (default 1000); the MuJoCo solver
+        (``"random"`` or ``"all"``); ``levels`` (0: continuous values; k >= 2: k evenly
+        spaced values of each range); ``episode_length`` (default 1000); the MuJoCo solver
         options ``solver_iterations``, ``ls_iterations`` (ints >= 1, 0 = the environment's
         default: ``locomotion.SOLVER_DEFAULTS``, for DMC the model file's 100/50) and
         ``eulerdamp`` (bool, default True), see :mod:`hip_jax.envs.solver`.

@@ -115,6 +115,15 @@ class BatchedEnv:
         return self._with_info(states, last_obs=states.obs, first=first,
                                step_task=states.info["task"])
 
+    def reset_evaluation(self, keys: jax.Array, count: int) -> State:
+        """:meth:`reset_keys` of a fixed evaluation set (``Env.reset_evaluation``): the flat
+        batch ``keys [n]`` holds ``n / count`` copies of a set of ``count`` episodes, episode
+        ``i`` of it at the positions ``i mod count``."""
+        index = jnp.arange(keys.shape[0]) % count
+        states = jax.vmap(lambda k, i: self.env.reset_evaluation(k, i, count))(keys, index)
+        return self._with_info(states, last_obs=states.obs, first=jnp.ones_like(states.reward),
+                               step_task=states.info["task"])
+
     def _repeat(self, state: State, action: jax.Array) -> State:
         """One agent step of one environment: R environment steps, frozen once finished."""
         fin0 = jnp.zeros((), bool) if self.auto_reset else _finished(state)
