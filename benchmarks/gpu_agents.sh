@@ -1,38 +1,44 @@
 #!/usr/bin/env bash
-# The GPU check of the trainer (issue 4): paper preset, HalfCheetah with inter-episodic target
-# velocity, 3 agents x 3 seeds, as far as fits in MINUTES minutes. The three agents run as three
-# processes on the one GPU at once (each seeds-vmapped program is latency-bound), then the sweep
-# statistics are computed from whatever the runs reached.
-# The runs go through the seed mesh (`--devices all`), the code path of several GPUs.
-# Usage (on the GPU machine): bash benchmarks/gpu_agents.sh OUT_DIR MINUTES [key=value ...]
+# The GPU study of one experiment (issues 4 and 13): paper preset, the three agents x SEEDS seeds,
+# as far as fits in MINUTES minutes. The three agents run as three processes on the one GPU at
+# once (each seeds-vmapped program is latency-bound), then the sweep statistics are computed from
+# whatever the runs reached. The runs go through the seed mesh (`--devices all`), the code path of
+# several GPUs.
+# Usage (on the GPU machine):
+#   bash benchmarks/gpu_agents.sh OUT_DIR MINUTES [EXP [SEEDS [key=value ...]]]
+# (default EXP halfcheetah_target_velocity_inter, SEEDS 5)
 # Writes into OUT_DIR only a few flat files: the agents' logs, curves.png, summary.csv,
 # final_table.md and metrics.tgz (every seed's metrics.jsonl).
 set -u
 report=${1:?out dir}; minutes=${2:-8}; shift 2 || true
-exp=halfcheetah_target_velocity_inter
+exp=${1:-halfcheetah_target_velocity_inter}; shift || true
+seeds=${1:-5}; shift || true
 out=$(mktemp -d)
 mkdir -p "$report"
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
 for agent in hip vanilla oracle; do
-  timeout "$((minutes * 60))" python -m hip_jax.run --exp $exp --agent $agent --seeds 3 \
+  timeout "$((minutes * 60))" python -m hip_jax.run --exp $exp --agent $agent --seeds "$seeds" \
     --preset paper --devices all --out "$out/sweep/$agent" --no-progress "$@" > "$out/$agent.log" 2>&1 &
 done
 wait
-python -m hip_jax.plot "$out/sweep" --title "$exp (paper preset, partial)" || true
+python -m hip_jax.plot "$out/sweep" --title "$exp (paper preset, partial, $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1))" || true
 cp "$out"/*.log "$report"/ 2>/dev/null
 cp "$out"/sweep/curves.png "$out"/sweep/summary.csv "$out"/sweep/final_table.md "$report"/ 2>/dev/null
 tar czf "$report/metrics.tgz" -C "$out" $(cd "$out" && find sweep -name metrics.jsonl -o -name config.json)
 for agent in hip vanilla oracle; do
   echo "== $agent"; grep -v "warp\|GLFW\|warn" "$out/$agent.log" | tail -3
-  for s in 0 1 2; do
+  for s in $(seq 0 $((seeds - 1))); do
     python - "$out/sweep/$agent/seed_$s/metrics.jsonl" <<'PY'
 import json, sys
 try:
     recs = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 except (OSError, json.JSONDecodeError):
     recs = []
-evals = [(r["env_steps"], round(r["eval_return"], 1)) for r in recs if r.get("eval_return") is not None]
-print(sys.argv[1].split("/")[-2], "epochs", len(recs), "evals", evals)
+evals = [(r["env_steps"], round(r["eval_return"], 1), round(r.get("eval_return_still") or 0, 1),
+          None if r.get("task_r2") is None else round(r["task_r2"], 2))
+         for r in recs if r.get("eval_return") is not None]
+print(sys.argv[1].split("/")[-2], "epochs", len(recs),
+      "evals (env_steps, return, standing still, task_r2)", evals)
 PY
   done
 done
