@@ -50,9 +50,10 @@ import jax.numpy as jnp
 from _common import commit, compile_all
 
 import hip_jax
-from hip_jax import experiments, replay
-from hip_jax.runner import seed_keys
-from hip_jax.train import Trainer
+from hip_jax import experiments
+from hip_jax.training import replay
+from hip_jax.training.runner import seed_keys
+from hip_jax.training.trainer import Trainer
 
 BUILTIN = {
     "base": [],

@@ -8,10 +8,10 @@ import numpy as np
 import optax
 import pytest
 
-from hip_jax import replay
-from hip_jax.agent import Agent
 from hip_jax.config import AgentConfig
-from hip_jax.networks import clip_by_global_norm, global_norm
+from hip_jax.model.agent import Agent
+from hip_jax.model.networks import clip_by_global_norm, global_norm
+from hip_jax.training import replay
 
 leaves = jax.tree_util.tree_leaves
 

@@ -15,11 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax import envs, replay
-from hip_jax.agent import Agent
+from hip_jax import envs
 from hip_jax.config import AgentConfig, Config, EnvConfig, TrainConfig
-from hip_jax.rssm import WorldModel, features, observe
-from hip_jax.train import Trainer
+from hip_jax.model.agent import Agent
+from hip_jax.model.rssm import WorldModel, features, observe
+from hip_jax.training import replay
+from hip_jax.training.trainer import Trainer
 
 STEPS_PER_EPISODE, TRAIN_EPISODES, TEST_EPISODES, UPDATES = 40, 64, 32, 400
 ROWS = STEPS_PER_EPISODE + 1
@@ -27,8 +28,8 @@ TARGETS = (-6.0, 6.0)  # the paper's target-velocity range (the environment's de
 
 
 def collect(env, key, n):
-    """``n`` random-action episodes in the storage convention of :mod:`hip_jax.replay`, and the
-    x-velocity behind each reward."""
+    """``n`` random-action episodes in the storage convention of :mod:`hip_jax.training.replay`,
+    and the x-velocity behind each reward."""
     reset_key, act_key = jax.random.split(key)
     s0 = jax.vmap(env.reset)(jax.random.split(reset_key, n))
 

@@ -1,4 +1,5 @@
-"""hip_jax.analysis: IQM, mean, median and stratified bootstrap CIs against direct computations."""
+"""hip_jax.report.analysis: IQM, mean, median and stratified bootstrap CIs against direct
+computations."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from hip_jax import analysis
+from hip_jax.report import analysis
 
 
 def _trimmed_mean_direct(x):

@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax import behavior
-from hip_jax.agent import Agent
 from hip_jax.config import AgentConfig
-from hip_jax.networks import Actor
-from hip_jax.rssm import RSSMState, WorldModel
+from hip_jax.model import behavior
+from hip_jax.model.agent import Agent
+from hip_jax.model.networks import Actor
+from hip_jax.model.rssm import RSSMState, WorldModel
 
 OBS, A = 5, 2
 

@@ -1,4 +1,5 @@
-"""hip_jax.checkpoint: bit-exact round trips, pruning, and survival of a process killed mid-save."""
+"""hip_jax.training.checkpoint: bit-exact round trips, pruning, and survival of a process killed
+mid-save."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax.checkpoint import Checkpointer
+from hip_jax.training.checkpoint import Checkpointer
 
 
 @flax.struct.dataclass
@@ -173,7 +174,7 @@ _CHILD = textwrap.dedent(
     """
     import sys
     import jax, jax.numpy as jnp, numpy as np
-    from hip_jax.checkpoint import Checkpointer
+    from hip_jax.training.checkpoint import Checkpointer
 
     def make(step):
         rng = np.random.default_rng(step)  # incompressible, so writing takes a while

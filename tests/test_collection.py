@@ -11,8 +11,9 @@ import jax
 import numpy as np
 import pytest
 
-from hip_jax import experiments, replay
-from hip_jax.train import Trainer
+from hip_jax import experiments
+from hip_jax.training import replay
+from hip_jax.training.trainer import Trainer
 
 STEPS = 60
 

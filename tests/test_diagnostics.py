@@ -1,4 +1,5 @@
-"""Evaluation diagnostics (hip_jax.diagnostics) and the latent recording of a run (issue 13).
+"""Evaluation diagnostics (hip_jax.training.diagnostics) and the latent recording of a run
+(issue 13).
 
 The R^2 and metric definitions are checked on planted data; one tiny HiP-Dreamer run (the
 trainer tests' shapes: pendulum_2, tiny preset, 2 seeds, so its programs are shared with
@@ -21,10 +22,11 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from hip_jax import experiments, latents
-from hip_jax.diagnostics import evaluation_metrics, linear_r2, solve_spd
-from hip_jax.runner import Run
-from hip_jax.train import Trainer
+from hip_jax import experiments
+from hip_jax.report import latents
+from hip_jax.training.diagnostics import evaluation_metrics, linear_r2, solve_spd
+from hip_jax.training.runner import Run
+from hip_jax.training.trainer import Trainer
 
 EXP = "pendulum_2"
 SEEDS = 2

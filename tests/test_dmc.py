@@ -18,7 +18,7 @@ from scipy import stats
 
 import hip_jax.envs as envs
 from hip_jax.envs import dmc, wrappers
-from hip_jax.envs.dmc_tasks import BENCHMARKS, PREFIX, TASKS, tolerance
+from hip_jax.envs.dmc.tasks import BENCHMARKS, PREFIX, TASKS, tolerance
 
 # The paper's Table "Multi-task benchmarks" (Appendix C.2), transcribed from the .tex.
 PAPER = {

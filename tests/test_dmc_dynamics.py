@@ -16,7 +16,7 @@ from scipy import stats
 from test_dmc_reference import MODULES, STANDARD, flat, reference_reward, rollout_states, set_state
 
 from hip_jax.envs import dmc
-from hip_jax.envs.dmc_tasks import BENCHMARKS
+from hip_jax.envs.dmc.tasks import BENCHMARKS
 
 BENCH = {"cheetah": "cheetah_10", "walker": "walker_8", "ball_in_cup": "cup_2",
          "pendulum": "pendulum_2"}  # fmt: skip

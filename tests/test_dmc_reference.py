@@ -17,7 +17,7 @@ from dm_control.suite import ball_in_cup, cheetah, pendulum, walker
 from dm_control.utils.rewards import tolerance as tol
 
 from hip_jax.envs import dmc
-from hip_jax.envs.dmc_tasks import PREFIX, TASKS
+from hip_jax.envs.dmc.tasks import PREFIX, TASKS
 
 INF = float("inf")
 N_ROLLOUT, N_SYNTH = 96, 96  # states per domain: from random-action rollouts, and synthetic

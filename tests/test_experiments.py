@@ -9,7 +9,7 @@ import pytest
 
 from hip_jax import experiments
 from hip_jax.config import AgentConfig
-from hip_jax.train import Trainer
+from hip_jax.training.trainer import Trainer
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

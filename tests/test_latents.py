@@ -6,7 +6,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from hip_jax import latents
+from hip_jax.report import latents
 
 
 def _knn_accuracy(points: np.ndarray, labels: np.ndarray, k: int = 5) -> float:

@@ -22,7 +22,7 @@ import numpy as np
 from conftest import random_policy, smoke_run
 
 from hip_jax import experiments
-from hip_jax.train import Trainer
+from hip_jax.training.trainer import Trainer
 
 OVERRIDES = ["agent.pcont=true"]
 

@@ -13,7 +13,8 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from hip_jax import analysis, plot
+from hip_jax.report import analysis
+from hip_jax.report import plots as plot
 
 EPOCHS, STEPS_PER_EPOCH, EVAL_EVERY = 10, 1000, 2
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from test_agent import OBS, TINY, A, K, random_batch
 
-from hip_jax import behavior
-from hip_jax.agent import Agent
 from hip_jax.config import AgentConfig
+from hip_jax.model import behavior
+from hip_jax.model.agent import Agent
 
 leaves = jax.tree_util.tree_leaves
 BATCH = random_batch(jax.random.PRNGKey(1))

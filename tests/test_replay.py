@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax import replay
+from hip_jax.training import replay
 
 OBS, A, K = 3, 2, 2
 L, N = 6, 4

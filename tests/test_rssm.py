@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from hip_jax.config import AgentConfig
-from hip_jax.networks import Gaussian, gaussian_entropy, gaussian_kl, gaussian_log_prob, orthogonal
-from hip_jax.rssm import (
+from hip_jax.model.networks import (
+    Gaussian,
+    gaussian_entropy,
+    gaussian_kl,
+    gaussian_log_prob,
+    orthogonal,
+)
+from hip_jax.model.rssm import (
     WorldModel,
     balanced_kl,
     features,

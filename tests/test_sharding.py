@@ -21,7 +21,7 @@ SCRIPT = textwrap.dedent("""
     import jax
     import hip_jax
     from hip_jax import experiments
-    from hip_jax.runner import Run
+    from hip_jax.training.runner import Run
     hip_jax.enable_compilation_cache()
     assert len(jax.devices()) == 4, jax.devices()
     config = experiments.build("pendulum_2", "hip", "tiny", ["train.env_steps=240"])
@@ -41,7 +41,7 @@ SCRIPT = textwrap.dedent("""
 # barrier in front of each gather.
 LATE = textwrap.dedent("""
     import runpy, sys, time
-    from hip_jax import runner
+    from hip_jax.training import runner
     gather = runner._to_host
     calls = []
     def late(tree, name="gather"):

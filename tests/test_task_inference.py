@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax.task_inference import (
+from hip_jax.model.task_inference import (
     Context,
     SetEncoder,
     TaskInference,

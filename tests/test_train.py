@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from hip_jax import experiments
-from hip_jax.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys
-from hip_jax.train import Trainer
+from hip_jax.training.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys
+from hip_jax.training.trainer import Trainer
 
 EXP = "pendulum_2"
 SEEDS = 2
@@ -104,7 +104,7 @@ def test_resume_gives_the_uninterrupted_metrics(runs, tmp_path):
     run = Run(config, SEEDS, tmp_path, progress=False)
     result = run.execute()
     assert result == runs["hip"][1]
-    from hip_jax.checkpoint import Checkpointer
+    from hip_jax.training.checkpoint import Checkpointer
 
     meta = Checkpointer(tmp_path / "checkpoints", read_only=True)
     _, metadata = meta.restore(like=jax.eval_shape(jax.vmap(run.trainer.init),

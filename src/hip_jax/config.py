@@ -72,7 +72,7 @@ class AgentConfig:
     ``"float32"`` (default) or ``"bfloat16"``, DreamerV3's mixed precision: every dense layer
     (MLPs, heads, RSSM cell, GRU, set encoder) computes in bfloat16 with float32 parameters,
     while optimiser states, gradients, losses, log-probabilities, KLs, lambda-returns, the task
-    aggregation, stds and the RSSM state stay float32 (``hip_jax.networks``); no loss scaling.
+    aggregation, stds and the RSSM state stay float32 (``hip_jax.model.networks``); no loss scaling.
     ``unroll`` (>= 1, default 1): the unroll factor of the
     ``lax.scan`` of filtering (``rssm.observe``), imagination (``rssm.imagine``) and the
     lambda-returns, so that XLA can fuse several steps (same results to float tolerance).
@@ -230,7 +230,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 # ------------------------------------------------------------------------------------------------
-# Environment, training and run configuration (the trainer, hip_jax.train; the command line).
+# Environment, training and run configuration (hip_jax.training.trainer; the command line).
 
 SCHEDULES = ("none", "inter", "intra")
 

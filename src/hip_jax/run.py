@@ -109,14 +109,14 @@ def main(argv=None) -> int:
         devices = select_devices(args.devices)
         out = Path(args.out or Path("runs") / args.exp / f"{args.agent}-{args.preset}")
         import hip_jax
-        from hip_jax.runner import Run
+        from hip_jax.training.runner import Run
 
         hip_jax.enable_compilation_cache()
         run = Run(config, args.seeds, out, offset=args.seed_offset, devices=devices,
                   progress=not args.no_progress)
     except ValueError as err:
         fail(str(err))
-    from hip_jax.runner import NonFiniteError, RunFolderError
+    from hip_jax.training.runner import NonFiniteError, RunFolderError
 
     print(f"run folder: {out}  (exp={args.exp} agent={args.agent} seeds={args.seeds} "
           f"preset={args.preset})", flush=True)

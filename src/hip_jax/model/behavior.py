@@ -20,8 +20,8 @@ import jax
 import jax.numpy as jnp
 
 from hip_jax.config import AgentConfig
-from hip_jax.networks import Actor, ScalarHead, compute_dtype, tanh_normal_sample
-from hip_jax.rssm import RSSMState, WorldModel, features, imagine
+from hip_jax.model.networks import Actor, ScalarHead, compute_dtype, tanh_normal_sample
+from hip_jax.model.rssm import RSSMState, WorldModel, features, imagine
 
 sg = jax.lax.stop_gradient
 

@@ -9,13 +9,13 @@ A run folder holds one agent of one experiment with its seeds vmapped in one pro
                                         (metadata: chunk, epoch, evaluation history)
     RUN_DIR/latents.npz                 after the last chunk: the latent trajectories of
                                         ``eval_episodes`` evaluation episodes of every seed
-                                        (hip_jax.latents.save_latents; drawn by
+                                        (hip_jax.report.latents.save_latents; drawn by
                                         ``python -m hip_jax.latents RUN_DIR``)
     RUN_DIR/done.json                   written when the last chunk is finished
 
 The last record of every chunk in ``metrics.jsonl`` carries the evaluation: every key the
 trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length`` and the
-diagnostics of :mod:`hip_jax.diagnostics`: ``eval_reward_mse``, and for HiP-Dreamer
+diagnostics of :mod:`hip_jax.training.diagnostics`: ``eval_reward_mse``, and for HiP-Dreamer
 ``task_var_start``/``_mid``/``_end`` and ``task_r2``); the other records of the chunk hold
 ``null`` for them.
 
@@ -41,9 +41,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from hip_jax.checkpoint import Checkpointer
 from hip_jax.config import Config
-from hip_jax.train import Trainer
+from hip_jax.training.checkpoint import Checkpointer
+from hip_jax.training.trainer import Trainer
 
 
 class NonFiniteError(RuntimeError):
@@ -302,7 +302,7 @@ class Run:
     def _record_latents(self, state, main: bool) -> None:
         """``RUN_DIR/latents.npz``: :meth:`Trainer.record_latents` of every seed of the final
         state (paper, Appendix "Latent Space Visualizations"), one jitted, seed-vmapped call."""
-        from hip_jax import latents
+        from hip_jax.report import latents
 
         trainer = self.trainer
         record = self._jit(jax.vmap(lambda ts: trainer.record_latents(

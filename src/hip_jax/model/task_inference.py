@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hip_jax.networks import dense, to_float32
+from hip_jax.model.networks import dense, to_float32
 
 
 @struct.dataclass
@@ -129,8 +129,8 @@ class TaskInference(nn.Module):
 
     ``context_padding="mask"``: missing transitions (mask 0) contribute nothing.
     ``"zeros"`` (the paper): missing transitions are zeros and are encoded like real ones (the
-    mask is ignored; the data must hold zeros there, as :func:`hip_jax.replay.sample` and the
-    acting FIFO provide).
+    mask is ignored; the data must hold zeros there, as
+    :func:`hip_jax.training.replay.sample` and the acting FIFO provide).
     """
 
     latent_size: int

@@ -38,12 +38,12 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from hip_jax import behavior
 from hip_jax.config import AgentConfig
-from hip_jax.networks import global_norm, make_optimizer, tanh_normal_mode, tanh_normal_sample
-from hip_jax.replay import Batch
-from hip_jax.rssm import RSSMState, WorldModel, features, model_loss, zero_state
-from hip_jax.task_inference import Context, sample_task
+from hip_jax.model import behavior
+from hip_jax.model.networks import global_norm, make_optimizer, tanh_normal_mode, tanh_normal_sample
+from hip_jax.model.rssm import RSSMState, WorldModel, features, model_loss, zero_state
+from hip_jax.model.task_inference import Context, sample_task
+from hip_jax.training.replay import Batch
 
 MODES = ("explore", "eval")
 

@@ -2,8 +2,8 @@
 
 ``make_train(config)`` returns a pure ``train(key) -> (TrainState, metrics)`` that can be jitted and
 vmapped over seeds; :class:`Trainer` exposes its pieces, which the host loop
-(:mod:`hip_jax.runner`) drives chunk by chunk. Budget and train ratio are counted in environment
-steps, as Dreamer v1 counts them:
+(:mod:`hip_jax.training.runner`) drives chunk by chunk. Budget and train ratio are counted in
+environment steps, as Dreamer v1 counts them:
 
 1. **Prefill** (line 1): ``seed_steps`` environment steps of uniformly random actions fill the
    replay; then every environment starts a fresh episode for the agent.
@@ -20,7 +20,7 @@ steps, as Dreamer v1 counts them:
 3. **Evaluation** (lines 39-43) at the end of every chunk: ``eval_episodes`` whole episodes in
    parallel with the posterior mean of ``l`` and no exploration noise, the policy acting from
    the first step (``l`` from the masked, at first empty, context: the prior). Besides the
-   return and length it reports the diagnostics of :mod:`hip_jax.diagnostics` (the reward
+   return and length it reports the diagnostics of :mod:`hip_jax.training.diagnostics` (the reward
    model's error on these episodes; for HiP-Dreamer how well ``l`` explains the true task,
    ``task_r2``, and the posterior variance of ``l`` over an episode), and at the end of a run
    :meth:`Trainer.record_latents` records the latent trajectories of such episodes.
@@ -28,7 +28,7 @@ steps, as Dreamer v1 counts them:
 The run stops with the epoch that reaches ``env_steps``: :meth:`Trainer.chunk` takes a static-
 shape ``active`` mask over its epochs and skips the inactive ones under a ``lax.cond`` (the last
 chunk needs no program of its own). For the physics, seeds x environments run on one flat batch
-axis (:mod:`hip_jax.batching`).
+axis (:mod:`hip_jax.envs.batching`).
 """
 
 from __future__ import annotations
@@ -37,13 +37,14 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hip_jax import envs, replay
-from hip_jax.agent import Agent, AgentState, PolicyState
-from hip_jax.batching import flat_vmap
+from hip_jax import envs
 from hip_jax.config import Config
-from hip_jax.diagnostics import evaluation_metrics
 from hip_jax.envs.base import State
+from hip_jax.envs.batching import flat_vmap
 from hip_jax.envs.wrappers import BatchedEnv
+from hip_jax.model.agent import Agent, AgentState, PolicyState
+from hip_jax.training import replay
+from hip_jax.training.diagnostics import evaluation_metrics
 
 MODES = ("random", "explore", "eval")
 
@@ -206,7 +207,7 @@ class Trainer:
         ``task_var`` (the variance of p(l | C)). Row T, past every episode's end (one more
         step is run), holds the posterior of the final observations of the episodes that ran
         to the time limit, so the reward that arrives with them is predicted too
-        (:mod:`hip_jax.diagnostics`).
+        (:mod:`hip_jax.training.diagnostics`).
         """
         if mode not in MODES:
             raise ValueError(f"run_episodes: mode={mode!r} is invalid: allowed one of {MODES}")
@@ -304,8 +305,9 @@ class Trainer:
 
     def evaluate(self, ts: TrainState, key: jax.Array) -> dict:
         """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes, and
-        the diagnostics of :func:`hip_jax.diagnostics.evaluation_metrics` (``eval_reward_mse``;
-        ``task_var_*`` and, with a task vector, ``task_r2`` for HiP-Dreamer)."""
+        the diagnostics of :func:`hip_jax.training.diagnostics.evaluation_metrics`
+        (``eval_reward_mse``; ``task_var_*`` and, with a task vector, ``task_r2`` for
+        HiP-Dreamer)."""
         returns, lengths, record = self.run_episodes(ts.agent, key,
                                                      self.config.train.eval_episodes, trace=True)
         return dict(eval_return=returns.mean(), eval_return_std=returns.std(),
@@ -315,7 +317,7 @@ class Trainer:
 
     def record_latents(self, agent_state: AgentState, key: jax.Array) -> dict:
         """The latent trajectories of ``eval_episodes`` evaluation episodes (paper, Appendix
-        "Latent Space Visualizations"; :mod:`hip_jax.latents` draws them).
+        "Latent Space Visualizations"; :mod:`hip_jax.report.latents` draws them).
 
         Episode-major ``[eval_episodes, episode_steps, ...]``: ``valid`` (the step belongs to
         the episode), ``h`` (deter), ``s`` (stoch; ``concat(s, h)`` are the features the heads

@@ -1,11 +1,12 @@
 """Diagnostics of task inference and of the reward model, computed at every evaluation.
 
 Section 4 of the paper asks "does the HiP-POMDP agent learn meaningful latent representations?"
-and answers it with t-SNE pictures (Appendix "Latent Space Visualizations", :mod:`hip_jax.latents`).
-This module gives the same question a number that is logged with every evaluation
-(``seed_<k>/metrics.jsonl``, next to ``eval_return``), from the evaluation episodes themselves
-(:meth:`hip_jax.train.Trainer.run_episodes` records them step by step; jit- and vmap-safe: it
-runs inside the seed-vmapped chunk and uses no LAPACK call, see :func:`solve_spd`):
+and answers it with t-SNE pictures (Appendix "Latent Space Visualizations",
+:mod:`hip_jax.report.latents`). This module gives the same question a number that is logged
+with every evaluation (``seed_<k>/metrics.jsonl``, next to ``eval_return``), from the
+evaluation episodes themselves (:meth:`hip_jax.training.trainer.Trainer.run_episodes` records
+them step by step; jit- and vmap-safe: it runs inside the seed-vmapped chunk and uses no LAPACK
+call, see :func:`solve_spd`):
 
 - ``task_r2`` (HiP-Dreamer, ``task_source="inferred"``, environments with a task vector,
   ``env.task_size > 0``): how much of the true task vector (the oracle ``info["task"]`` in force

@@ -3,7 +3,7 @@
 Names (see :func:`names`):
   single tasks ``{domain}_{task}``: ``cheetah_run``, ``cheetah_stand_front``, ``walker_walk``,
   ``walker_headstand``, ``cup_catch``, ``cup_spin``, ``pendulum_swingup``, ... (every task of
-  :data:`hip_jax.envs.dmc_tasks.TASKS`); ``task_size`` 0.
+  :data:`hip_jax.envs.dmc.tasks.TASKS`); ``task_size`` 0.
   multi-task benchmarks ``cheetah_4``, ``cheetah_10``, ``walker_4``, ``walker_8``, ``cup_2``,
   ``pendulum_2`` (the paper's Table "Multi-task benchmarks"): each episode draws one task
   uniformly with the reset key (inter-episodic objective change); the oracle task vector
@@ -23,9 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from hip_jax.envs import dmc_domains, solver
+from hip_jax.envs import solver
 from hip_jax.envs.base import State
-from hip_jax.envs.dmc_tasks import BENCHMARKS, PREFIX, TASKS
+from hip_jax.envs.dmc import domains as dmc_domains
+from hip_jax.envs.dmc.tasks import BENCHMARKS, PREFIX, TASKS
 
 EPISODE_LENGTH = 1000
 

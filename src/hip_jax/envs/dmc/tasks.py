@@ -4,7 +4,7 @@ The paper's DMC multi-task benchmarks (Appendix C.2, Table "Multi-task benchmark
 pre-defined tasks of TD-MPC2 (Hansen et al. 2024, ``tdmpc2/envs/tasks/``) next to dm_control's own
 (Tassa et al. 2018). Every reward here is a pure function of a dict of *features*: the few physics
 quantities a reward reads (heights, speeds, ...), extracted from an ``mjx.Data`` by
-:mod:`hip_jax.envs.dmc_domains`. The formulas are written after the public definitions, not copied;
+:mod:`hip_jax.envs.dmc.domains`. The formulas are written after the public definitions, not copied;
 ``tests/test_dmc.py`` checks them against dm_control and against an independent float64 NumPy
 evaluation on dm_control's physics.
 

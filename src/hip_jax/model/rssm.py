@@ -8,14 +8,15 @@ input ``l`` (the latent task, the oracle task vector, or nothing) enters
 - the observation decoder p(o_t | s_t, l) and the reward model p(r_t | s_t, l),
 - with ``pcont=True``, the continuation model p(gamma_t | s_t, l) (Dreamer v1's ``pcont``).
 
-The set encoder (:class:`hip_jax.task_inference.TaskInference`) is a submodule of the world model
-when ``task_source="inferred"``, so it is trained end to end through the ELBO (eq. 1, Appendix A).
+The set encoder (:class:`hip_jax.model.task_inference.TaskInference`) is a submodule of the world
+model when ``task_source="inferred"``, so it is trained end to end through the ELBO (eq. 1,
+Appendix A).
 Observation encoder and decoder are ELU MLPs (proprioceptive inputs). Stochastic std is
 ``softplus(x) + min_std``.
 
 Precision and fusion (``AgentConfig.compute_dtype``, ``unroll``): with ``"bfloat16"`` every
 dense layer of the cell, the GRU, encoder, decoder and heads computes in bfloat16 with float32
-parameters (:mod:`hip_jax.networks`); the distribution layers' outputs are cast to float32
+parameters (:mod:`hip_jax.model.networks`); the distribution layers' outputs are cast to float32
 before the softplus, and the state carried from step to step (mean, std, sample, GRU state) is
 float32. ``unroll`` is passed to the ``lax.scan`` of :func:`observe` and :func:`imagine`.
 
@@ -35,7 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from hip_jax.config import AgentConfig
-from hip_jax.networks import (
+from hip_jax.model.networks import (
     MLP,
     Gaussian,
     ScalarHead,
@@ -48,7 +49,7 @@ from hip_jax.networks import (
     to_float32,
     unit_gaussian_log_prob,
 )
-from hip_jax.task_inference import Context, TaskInference
+from hip_jax.model.task_inference import Context, TaskInference
 
 
 @struct.dataclass

@@ -217,7 +217,7 @@ def observation(dm: DomainModel, d) -> jax.Array:
 
 
 def features(dm: DomainModel, d) -> dict:
-    """The physics quantities the rewards read (see :mod:`hip_jax.envs.dmc_tasks`)."""
+    """The physics quantities the rewards read (see :mod:`hip_jax.envs.dmc.tasks`)."""
     i = dm.ids
     if dm.name == "cheetah":
         return dict(

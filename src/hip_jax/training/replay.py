@@ -23,7 +23,7 @@ Window starts. A row k may start a training window of L rows when the L rows ``k
 one episode (Dreamer v1's "windows that fit the episode", uniform over them), or when k is the
 first row of an episode that ended with fewer than L rows: that window keeps ``mask`` 0 past
 the episode's end, so falling robots (Hopper, Walker2d: 10-20 step episodes at first) still give
-data, and no masked row is ever a loss term (see :mod:`hip_jax.behavior`). The flags are kept
+data, and no masked row is ever a loss term (see :mod:`hip_jax.model.behavior`). The flags are kept
 up to date as rows are written (:func:`append`, :func:`begin`), so :func:`sample` is a uniform
 draw over them. Rows are overwritten oldest first once an environment's ``capacity`` is full;
 a context transition that was overwritten (or lies before the episode's start) is masked.
@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hip_jax.task_inference import Context
+from hip_jax.model.task_inference import Context
 
 
 @struct.dataclass

@@ -1,0 +1,301 @@
+"""Learning curves, per-seed summary and final-performance table of a run or a sweep.
+
+``python -m hip_jax.plot DIR [--out FILE]`` reads every ``seed_<k>/metrics.jsonl`` below ``DIR``
+and writes, next to ``FILE`` (default ``DIR/curves.png``):
+
+- ``curves.png``: evaluation return vs environment steps, one line per agent, the IQM over seeds
+  with its 95% stratified-bootstrap band (:mod:`hip_jax.report.analysis`; the paper's Section 4
+  curves average 10 seeds);
+- ``summary.csv``: one row per (agent, seed): epochs logged, env steps, final and best evaluation
+  return;
+- ``final_table.md``: IQM, mean and median of the seeds' final evaluation returns with 95% CIs.
+
+``DIR`` is a run folder (``DIR/seed_<k>/metrics.jsonl``; the agent is named after the folder) or
+any folder above run folders, e.g. a sweep (``DIR/<agent>/seed_<k>/...``; agents are named by
+their path relative to ``DIR``). A metrics file is one JSON object per line with at least
+``env_steps`` and ``eval_return`` (a number, or null in epochs without evaluation). Files being
+written are fine: a half-written last line is skipped, and seeds of different lengths are
+aggregated per point over the seeds that reached it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import re
+import sys
+import warnings
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from hip_jax.report import analysis
+
+__all__ = [
+    "AgentRuns",
+    "eval_matrix",
+    "final_scores",
+    "find_runs",
+    "main",
+    "make_report",
+    "plot_curves",
+    "read_metrics",
+    "summary_rows",
+    "write_final_table",
+    "write_summary_csv",
+]
+
+_SEED_DIR = re.compile(r"^seed_(\d+)$")
+SUMMARY_COLUMNS = (
+    "agent",
+    "seed",
+    "epochs",
+    "env_steps",
+    "final_eval_env_steps",
+    "final_eval_return",
+    "best_eval_return",
+    "n_evals",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentRuns:
+    """All seeds of one agent: ``records[seed]`` is the list of per-epoch metric dicts."""
+
+    agent: str
+    directory: str
+    records: Mapping[int, list[dict]]
+
+
+def read_metrics(path: str | os.PathLike) -> list[dict]:
+    """The records of one ``metrics.jsonl``, skipping a half-written last line.
+
+    A malformed line elsewhere is skipped with a warning; records without a numeric
+    ``env_steps`` are dropped.
+    """
+    with open(path, encoding="utf-8", errors="replace") as f:
+        text = f.read()
+    lines = text.split("\n")
+    records = []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if i != len(lines) - 1:  # not the unterminated last line: a damaged file
+                warnings.warn(f"{path}: skipping malformed line {i + 1}", stacklevel=2)
+            continue
+        if isinstance(record, dict) and _number(record.get("env_steps")) is not None:
+            records.append(record)
+    return records
+
+
+def _number(x) -> float | None:
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        return None
+    return float(x)
+
+
+def find_runs(directory: str | os.PathLike) -> list[AgentRuns]:
+    """Every run folder at or below ``directory`` (a folder with ``seed_<k>/metrics.jsonl``)."""
+    root = os.path.abspath(os.fspath(directory))
+    if not os.path.isdir(root):
+        raise ValueError(f"directory {root!r} does not exist or is not a folder")
+    runs = []
+    for here, subdirs, _ in os.walk(root):
+        subdirs.sort()
+        records = {}
+        for name in subdirs:
+            match = _SEED_DIR.match(name)
+            path = os.path.join(here, name, "metrics.jsonl")
+            if match and os.path.isfile(path):
+                records[int(match.group(1))] = read_metrics(path)
+        if records:
+            rel = os.path.relpath(here, root)
+            agent = os.path.basename(root) if rel == "." else rel.replace(os.sep, "/")
+            runs.append(AgentRuns(agent, here, dict(sorted(records.items()))))
+            subdirs[:] = [d for d in subdirs if not _SEED_DIR.match(d)]
+    return runs
+
+
+def _evals(records: Sequence[dict]) -> dict[float, float]:
+    """env_steps -> eval_return of the epochs that evaluated (a repeated step keeps the last)."""
+    out = {}
+    for r in records:
+        ret = _number(r.get("eval_return"))
+        if ret is not None:
+            out[float(r["env_steps"])] = ret
+    return out
+
+
+def eval_matrix(run: AgentRuns) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """``(env_steps [P], returns [seeds, P], seeds)``; ``NaN`` where a seed has no evaluation."""
+    per_seed = {s: _evals(r) for s, r in run.records.items()}
+    steps = np.array(sorted(set().union(*[e.keys() for e in per_seed.values()])), np.float64)
+    scores = np.full((len(per_seed), steps.size), np.nan)
+    column = {x: j for j, x in enumerate(steps)}
+    for i, evals in enumerate(per_seed.values()):
+        for x, ret in evals.items():
+            scores[i, column[x]] = ret
+    return steps, scores, list(per_seed)
+
+
+def summary_rows(runs: Sequence[AgentRuns]) -> list[dict]:
+    """One dict per (agent, seed) with :data:`SUMMARY_COLUMNS` (``None`` where unknown)."""
+    rows = []
+    for run in runs:
+        for seed, records in run.records.items():
+            evals = _evals(records)
+            last = max(evals) if evals else None
+            rows.append(
+                {
+                    "agent": run.agent,
+                    "seed": seed,
+                    "epochs": len(records),
+                    "env_steps": int(records[-1]["env_steps"]) if records else None,
+                    "final_eval_env_steps": None if last is None else int(last),
+                    "final_eval_return": None if last is None else evals[last],
+                    "best_eval_return": max(evals.values()) if evals else None,
+                    "n_evals": len(evals),
+                }
+            )
+    return rows
+
+
+def write_summary_csv(runs: Sequence[AgentRuns], path: str | os.PathLike) -> str:
+    """Write :func:`summary_rows` as CSV (empty cells where unknown); returns the path."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=SUMMARY_COLUMNS)
+        writer.writeheader()
+        for row in summary_rows(runs):
+            writer.writerow({k: "" if v is None else v for k, v in row.items()})
+    return os.fspath(path)
+
+
+def plot_curves(
+    runs: Sequence[AgentRuns],
+    path: str | os.PathLike,
+    title: str | None = None,
+    reps: int = 2000,
+    seed: int = 0,
+) -> str:
+    """Evaluation return vs env steps: IQM over seeds and 95% bootstrap band per agent."""
+    fig = Figure(figsize=(7.0, 4.5), dpi=120)
+    ax = fig.add_subplot()
+    drawn = 0
+    for k, run in enumerate(runs):
+        steps, scores, seeds = eval_matrix(run)
+        if steps.size == 0:
+            continue
+        curve = analysis.learning_curve(scores, "iqm", reps=reps, seed=seed + k)
+        color = f"C{k % 10}"
+        label = f"{run.agent} ({len(seeds)} seed{'s' * (len(seeds) != 1)})"
+        ax.plot(steps, curve.point, color=color, label=label, marker="." if steps.size < 3 else "")
+        ax.fill_between(steps, curve.low, curve.high, color=color, alpha=0.2, linewidth=0)
+        drawn += 1
+    if drawn:
+        ax.legend(loc="best", fontsize="small")
+    else:
+        ax.text(
+            0.5, 0.5, "no evaluation returns yet", ha="center", va="center", transform=ax.transAxes
+        )
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return (IQM, 95% CI)")
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    return os.fspath(path)
+
+
+def final_scores(run: AgentRuns) -> tuple[np.ndarray, list[int]]:
+    """Each seed's last evaluation return and its env steps (seeds without one are left out)."""
+    finals = [(max(e), e[max(e)]) for e in map(_evals, run.records.values()) if e]
+    return np.array([r for _, r in finals]), [int(x) for x, _ in finals]
+
+
+def write_final_table(
+    runs: Sequence[AgentRuns], path: str | os.PathLike, reps: int = 2000, seed: int = 0
+) -> str:
+    """Markdown table of IQM / mean / median of the seeds' final evaluation returns (95% CI)."""
+    scores, steps = {}, {}
+    for run in runs:
+        s, x = final_scores(run)
+        if s.size:
+            scores[run.agent] = s
+            lo, hi = min(x), max(x)
+            steps[run.agent] = f"{lo}" if lo == hi else f"{lo}-{hi}"
+    text = "# Final performance\n\n"
+    if scores:
+        rows = analysis.final_table(scores, reps=reps, seed=seed)
+        for row in rows:
+            row["Env steps"] = steps[row["agent"]]
+        text += (
+            "Final evaluation return per seed (its last evaluation); "
+            f"{reps} stratified bootstrap resamples.\n\n"
+            + analysis.markdown_table(rows, extra_columns=("Env steps",))
+        )
+    else:
+        text += "No evaluation returns yet.\n"
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+    return os.fspath(path)
+
+
+def make_report(
+    directory: str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    reps: int = 2000,
+    seed: int = 0,
+    title: str | None = None,
+) -> dict[str, str]:
+    """Write curves PNG (``out``, default ``directory/curves.png``), ``summary.csv`` and
+    ``final_table.md`` (next to the PNG). Returns their paths by name."""
+    runs = find_runs(directory)
+    if not runs:
+        raise ValueError(f"no seed_<k>/metrics.jsonl found under {os.fspath(directory)!r}")
+    out = os.fspath(out) if out is not None else os.path.join(directory, "curves.png")
+    folder = os.path.dirname(os.path.abspath(out))
+    os.makedirs(folder, exist_ok=True)
+    title = title if title is not None else os.path.basename(os.path.abspath(directory))
+    return {
+        "curves": plot_curves(runs, out, title=title, reps=reps, seed=seed),
+        "summary": write_summary_csv(runs, os.path.join(folder, "summary.csv")),
+        "table": write_final_table(runs, os.path.join(folder, "final_table.md"), reps, seed),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m hip_jax.plot",
+        description="Plot evaluation curves (IQM, 95%% bootstrap CI) and write summary.csv and "
+        "final_table.md for a run folder or a sweep folder.",
+    )
+    parser.add_argument("directory", help="run folder (with seed_<k>/) or a sweep folder above")
+    parser.add_argument("--out", help="PNG path (default DIR/curves.png); tables go beside it")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    parser.add_argument("--title", help="figure title (default: the folder name)")
+    args = parser.parse_args(argv)
+    if not os.path.isdir(args.directory):
+        parser.error(f"directory {args.directory!r} does not exist or is not a folder")
+    if args.reps < 1:
+        parser.error(f"--reps {args.reps}: must be >= 1")
+    try:
+        paths = make_report(args.directory, args.out, args.reps, args.seed, args.title)
+    except ValueError as err:
+        parser.error(str(err))
+    for path in paths.values():
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
