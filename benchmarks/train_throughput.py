@@ -51,6 +51,7 @@ from _common import commit, compile_all
 
 import hip_jax
 from hip_jax import experiments
+from hip_jax.model.update import update_step
 from hip_jax.training import replay
 from hip_jax.training.runner import seed_keys
 from hip_jax.training.trainer import Trainer
@@ -95,7 +96,7 @@ def build_programs(trainer: Trainer, seeds: int, updates: int, collect_steps: in
             sample_key, step_key = jax.random.split(k)
             batch = replay.sample(ts.buffer, sample_key, a.batch_size, a.seq_len,
                                   a.context_size)
-            agent_state, m = trainer.agent.update(agent_state, batch, step_key)
+            agent_state, m = update_step(trainer.agent, agent_state, batch, step_key)
             return agent_state, m["model_loss"]
 
         agent_state, losses = jax.lax.scan(one, ts.agent, jax.random.split(key, updates))

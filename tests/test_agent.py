@@ -1,64 +1,23 @@
 """The agent: config, task sources, the update (jit + vmap over seeds), acting, clipping."""
 
-import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
+from conftest import OBS, TINY, A, K, random_batch, tiny
 
 from hip_jax.config import AgentConfig
+from hip_jax.model import losses, policy, update
 from hip_jax.model.agent import Agent
-from hip_jax.model.networks import clip_by_global_norm, global_norm
 from hip_jax.training import replay
 
 leaves = jax.tree_util.tree_leaves
 
-OBS, A, K = 5, 2, 3
-TINY = AgentConfig.preset("tiny")
-
-
-def tiny(**kw):
-    return dataclasses.replace(TINY, **kw)
-
 
 # ---------------------------------------------------------------------------------------------
 # Config.
-
-
-def test_config_defaults_follow_the_paper_and_dreamer_v1():
-    c = AgentConfig.preset("paper")
-    assert c == AgentConfig()
-    assert (c.task_source, c.latent_task_size, c.set_encoder_units, c.context_size) == (
-        "inferred", 20, 240, 20)
-    assert (c.deter_size, c.stoch_size, c.hidden_size, c.min_std, c.units) == (200, 30, 200, 0.1,
-                                                                              400)
-    assert (c.reward_layers, c.value_layers, c.actor_layers) == (2, 3, 4)
-    assert (c.model_lr, c.actor_lr, c.value_lr, c.grad_clip) == (6e-4, 8e-5, 8e-5, 100.0)
-    assert (c.free_nats, c.kl_balance, c.discount, c.lambda_, c.horizon) == (3.0, 0.8, 0.99,
-                                                                             0.95, 15)
-    assert (c.batch_size, c.seq_len, c.target_update, c.target_tau, c.target_period) == (
-        50, 50, "soft", 0.05, 100)
-    assert (c.task_forgetting, c.context_padding, c.expl_noise) == (1.0, "mask", 0.3)
-    assert (c.pcont, c.pcont_scale, c.pcont_layers) == (False, 10.0, 3)  # Dreamer v1's pcont
-    assert hash(c) == hash(AgentConfig())
-    t = AgentConfig.preset("tiny", task_source="none")
-    assert t.task_source == "none" and t.deter_size < c.deter_size
-
-
-@pytest.mark.parametrize("field,value,allowed", [
-    ("task_source", "latent", "inferred"), ("context_padding", "pad", "mask"),
-    ("target_update", "polyak", "soft"), ("task_forgetting", 0.0, "(0, 1]"),
-    ("task_forgetting", 1.2, "(0, 1]"), ("kl_balance", 1.5, "[0, 1]"),
-    ("horizon", 0, ">= 1"), ("context_size", 2.5, ">= 1"), ("model_lr", -1.0, "> 0"),
-    ("free_nats", float("nan"), ">= 0"), ("pcont", "yes", "true or false"),
-    ("pcont_scale", -1.0, ">= 0"), ("pcont_layers", -1, ">= 0"),
-])
-def test_config_rejects_bad_values(field, value, allowed):
-    with pytest.raises(ValueError, match=field) as err:
-        tiny(**{field: value})
-    assert repr(value) in str(err.value) and allowed in str(err.value)
 
 
 def test_config_rejects_bad_presets_and_agent_sizes():
@@ -72,7 +31,7 @@ def test_config_rejects_bad_presets_and_agent_sizes():
         Agent(TINY, 0, A, K)
     agent = Agent(TINY, OBS + 1, A, K)
     with pytest.raises(ValueError, match="batch.obs.*6"):
-        agent.world_model_loss(None, random_batch(jax.random.PRNGKey(0), 1, 2, 2), None)
+        losses.world_model_loss(agent, None, random_batch(jax.random.PRNGKey(0), 1, 2, 2), None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -99,25 +58,13 @@ def test_task_input_shapes(source, width):
         assert enc["mean_out"]["kernel"].shape == (TINY.set_encoder_units, width)
 
 
-def random_batch(key, b=TINY.batch_size, length=TINY.seq_len, n=TINY.context_size):
-    ks = jax.random.split(key, 8)
-    nrm = jax.random.normal
-    return replay.Batch(
-        obs=nrm(ks[0], (b, length, OBS)), action=jnp.tanh(nrm(ks[1], (b, length, A))),
-        reward=nrm(ks[2], (b, length)), terminal=jnp.zeros((b, length)),
-        task=jnp.broadcast_to(nrm(ks[3], (b, 1, K)), (b, length, K)),
-        mask=jnp.ones((b, length)), ctx_obs=nrm(ks[4], (b, n, OBS)),
-        ctx_action=jnp.tanh(nrm(ks[5], (b, n, A))), ctx_reward=nrm(ks[6], (b, n)),
-        ctx_next_obs=nrm(ks[7], (b, n, OBS)), ctx_mask=jnp.ones((b, n)).at[0, :3].set(0.0))
-
-
 @pytest.mark.parametrize("source", ["none", "oracle", "inferred"])
 def test_which_inputs_the_world_model_consumes(source):
     agent = Agent(tiny(task_source=source), OBS, A, K)
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(jax.random.PRNGKey(1), b=2, length=4)
     key = jax.random.PRNGKey(2)
-    jitted = jax.jit(lambda bt: agent.world_model_loss(state.wm_params, bt, key)[0])
+    jitted = jax.jit(lambda bt: losses.world_model_loss(agent, state.wm_params, bt, key)[0])
     loss = lambda bt: float(jitted(bt))
     base = loss(batch)
     other_task = batch.replace(task=batch.task + 1.0)
@@ -143,7 +90,8 @@ def vmapped_update():
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     states = jax.vmap(agent.init)(keys)
     batches = jax.vmap(random_batch)(keys)
-    new, metrics = jax.jit(jax.vmap(agent.update))(states, batches, keys)
+    step = functools.partial(update.update_step, agent)
+    new, metrics = jax.jit(jax.vmap(step))(states, batches, keys)
     return agent, states, new, metrics
 
 
@@ -182,36 +130,16 @@ def test_model_step_leaves_actor_and_critic_unchanged():
     assert post.deter.shape == (2, 4, TINY.deter_size) and task.shape == (2, 4, 8)
 
 
-def test_global_norm_clipping_equals_optax():
-    ks = jax.random.split(jax.random.PRNGKey(0), 4)
-    tree = {"a": jax.random.normal(ks[0], (7, 5)), "b": {"c": jax.random.normal(ks[1], (1,)),
-            "d": jax.random.normal(ks[2], ())}, "e": jax.random.normal(ks[3], (3, 2, 4))}
-    norm = float(optax.tree.norm(tree))
-    np.testing.assert_allclose(global_norm(tree), norm, rtol=1e-6)
-
-    @jax.jit
-    def both(t, max_norm):
-        ours = clip_by_global_norm(max_norm).update(t, optax.EmptyState())[0]
-        ref = optax.clip_by_global_norm(max_norm).update(t, optax.EmptyState())[0]
-        return ours, ref
-
-    for max_norm in (norm / 3, norm * 2):
-        ours, ref = both(tree, max_norm)
-        for x, y in zip(leaves(ours), leaves(ref), strict=True):
-            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
-    assert abs(float(global_norm(both(tree, norm / 3)[0])) - norm / 3) < 1e-4 * norm
-
-
 # ---------------------------------------------------------------------------------------------
 # Acting.
 
 
 def test_fifo_and_reset():
     agent = Agent(tiny(context_size=3), OBS, A, K)
-    ps = agent.init_policy_state(2)
+    ps = policy.init_policy_state(agent, 2)
     assert ps.context.obs.shape == (2, 3, OBS) and float(ps.context.mask.sum()) == 0
     for t in range(1, 5):
-        ps = agent.observe_transition(ps, jnp.full((2, OBS), t - 1.0), jnp.full((2, A), t * 1.0),
+        ps = policy.observe_transition(ps, jnp.full((2, OBS), t - 1.0), jnp.full((2, A), t * 1.0),
                                       jnp.full((2,), 10.0 * t), jnp.full((2, OBS), t * 1.0))
         if t == 1:
             np.testing.assert_array_equal(ps.context.mask, [[0, 0, 1], [0, 0, 1]])
@@ -219,7 +147,7 @@ def test_fifo_and_reset():
     np.testing.assert_array_equal(ps.context.obs[0, :, 0], [1, 2, 3])
     np.testing.assert_array_equal(ps.context.reward[1], [20, 30, 40])
     ps = ps.replace(prev_action=jnp.ones((2, A)))
-    ps = agent.reset_policy_state(ps, jnp.array([True, False]))
+    ps = policy.reset_policy_state(agent, ps, jnp.array([True, False]))
     np.testing.assert_array_equal(ps.context.mask, [[0, 0, 0], [1, 1, 1]])
     assert float(jnp.abs(ps.context.obs[0]).sum()) == 0  # zeros for context_padding="zeros"
     np.testing.assert_array_equal(ps.prev_action, [[0, 0], [1, 1]])
@@ -229,14 +157,14 @@ def test_fifo_and_reset():
 def test_act(source):
     agent = Agent(tiny(task_source=source), OBS, A, K)
     state = agent.init(jax.random.PRNGKey(0))
-    ps = agent.init_policy_state(3)
+    ps = policy.init_policy_state(agent, 3)
     obs = jax.random.normal(jax.random.PRNGKey(1), (3, OBS))
     for t in range(3):
-        ps = agent.observe_transition(ps, obs * t, jnp.full((3, A), 0.5), jnp.ones(3), obs)
+        ps = policy.observe_transition(ps, obs * t, jnp.full((3, A), 0.5), jnp.ones(3), obs)
     task = jax.random.normal(jax.random.PRNGKey(2), (3, K))
     key = jax.random.PRNGKey(3)
-    ps1, a_explore = agent.act(state, ps, obs, task, key, "explore")
-    ps2, a_eval = agent.act(state, ps, obs, task, key, "eval")
+    ps1, a_explore = policy.act(agent, state, ps, obs, task, key, "explore")
+    ps2, a_eval = policy.act(agent, state, ps, obs, task, key, "eval")
     assert a_explore.shape == (3, A) and np.all(np.abs(a_explore) <= 1.0)
     np.testing.assert_array_equal(ps1.prev_action, a_explore)
     assert not np.allclose(ps1.rssm.mean, ps.rssm.mean)  # the filter moved with obs
@@ -244,10 +172,10 @@ def test_act(source):
         mean, _ = agent.infer_task(state.wm_params, ps.context)
         np.testing.assert_array_equal(ps2.task, mean)  # eval: the posterior mean of l
         assert not np.allclose(ps1.task, mean)  # explore: a sample
-    _, a_other = agent.act(state, ps, obs, task + 2.0, key, "eval")
+    _, a_other = policy.act(agent, state, ps, obs, task + 2.0, key, "eval")
     assert (not np.allclose(a_other, a_eval)) == (source == "oracle")
     with pytest.raises(ValueError, match="mode='greedy'"):
-        agent.act(state, ps, obs, task, key, "greedy")
+        policy.act(agent, state, ps, obs, task, key, "greedy")
 
 
 def test_a_five_step_episode_feeds_no_padded_row_to_any_loss():
@@ -274,14 +202,14 @@ def test_a_five_step_episode_feeds_no_padded_row_to_any_loss():
 
     @jax.jit
     def losses(batch, noise_rows):
-        wm_loss, (post, task, _) = agent.world_model_loss(state.wm_params, batch, key)
+        wm_loss, (post, task, _) = losses.world_model_loss(agent, state.wm_params, batch, key)
         # garbage posteriors (imagination starts) at the chosen rows
         garbage = 3.0 * jax.random.normal(jax.random.PRNGKey(3), post.stoch.shape)
         sel = noise_rows[None, :, None]
         post = post.replace(stoch=jnp.where(sel, garbage, post.stoch),
                             deter=jnp.where(sel, 1.0 + post.deter, post.deter))
         post = jax.tree_util.tree_map(jax.lax.stop_gradient, post)
-        new, metrics = agent.behaviour_step(state, state.wm_params, post,
+        new, metrics = update.behaviour_step(agent, state, state.wm_params, post,
                                             jax.lax.stop_gradient(task), key, batch.mask)
         return (wm_loss, metrics["actor_loss"], metrics["value_loss"],
                 new.actor_params, new.critic_params)

@@ -17,6 +17,7 @@ import pytest
 
 from hip_jax import envs
 from hip_jax.config import AgentConfig, Config, EnvConfig, TrainConfig
+from hip_jax.model import losses, update
 from hip_jax.model.agent import Agent
 from hip_jax.model.rssm import WorldModel, features, observe
 from hip_jax.training import replay
@@ -40,11 +41,11 @@ def collect(env, key, n):
 
     _, (obs, act, rew, done, task, vx) = jax.lax.scan(
         step, s0, jax.random.split(act_key, STEPS_PER_EPISODE))
-    cat = lambda first, rest: jnp.swapaxes(jnp.concatenate([first[None], rest], 0), 0, 1)
-    episodes = dict(
-        obs=cat(s0.obs, obs), action=cat(jnp.zeros_like(act[0]), act),
-        reward=cat(jnp.zeros(n), rew), terminal=cat(jnp.zeros(n), done),
-        task=cat(s0.info["task"], task), length=jnp.full((n,), ROWS, jnp.int32))
+    rows = replay.episodes(
+        replay.Steps(s0.obs, jnp.zeros_like(act[0]), jnp.zeros(n), jnp.zeros(n),
+                     s0.info["task"]),
+        replay.Steps(obs, act, rew, done, task))
+    episodes = dict(vars(rows), length=jnp.full((n,), ROWS, jnp.int32))
     return episodes, jnp.swapaxes(vx, 0, 1)
 
 
@@ -69,7 +70,7 @@ def fit_world_model(agent: Agent, state, train: replay.Buffer, key, updates: int
     def step(state, k):
         sample_key, update_key = jax.random.split(k)
         batch = replay.sample(train, sample_key, cfg.batch_size, cfg.seq_len, cfg.context_size)
-        state, _, metrics = agent.model_step(state, batch, update_key)
+        state, _, metrics = update.model_step(agent, state, batch, update_key)
         return state, metrics[metric]
 
     return jax.lax.scan(step, state, jax.random.split(key, updates))
@@ -86,7 +87,7 @@ def train_and_evaluate(source: str, env, train: replay.Buffer, test: replay.Buff
         state, _ = fit_world_model(agent, agent.init(init_key), train, loop_key, UPDATES,
                                    "reward_mse")
         batch = replay.sample(test, eval_key, 256, cfg.seq_len, cfg.context_size)
-        return agent.evaluate_model(state.wm_params, batch, eval_key)["reward_mse"]
+        return losses.evaluate_model(agent, state.wm_params, batch, eval_key)["reward_mse"]
 
     return float(run(jax.random.PRNGKey(0)))
 

@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 from hip_jax.config import AgentConfig
-from hip_jax.model import behavior
+from hip_jax.model import behavior, losses
 from hip_jax.model.agent import Agent
-from hip_jax.model.networks import Actor
 from hip_jax.model.rssm import RSSMState, WorldModel
 
 OBS, A = 5, 2
@@ -39,21 +38,6 @@ def test_lambda_returns_match_a_python_loop():
                                atol=1e-6)
 
 
-def test_actor_head_is_a_scaled_tanh_normal():
-    actor = Actor(A, layers=2, units=8, init_std=5.0, mean_scale=5.0, min_std=1e-4)
-    feat = jax.random.normal(jax.random.PRNGKey(0), (6, 4))
-    params = actor.init(jax.random.PRNGKey(1), feat, None)
-    mean, std = actor.apply(params, feat, None)
-    assert mean.shape == std.shape == (6, A)
-    assert np.all(np.abs(mean) < 5.0) and np.all(std > 1e-4)
-    # With the output layer zeroed: mean 0 and std = init_std + min_std exactly.
-    zeroed = jax.tree_util.tree_map(jnp.zeros_like, params["params"]["MLP_0"]["Dense_2"])
-    p = {"params": {"MLP_0": {**params["params"]["MLP_0"], "Dense_2": zeroed}}}
-    mean0, std0 = actor.apply(p, feat, None)
-    np.testing.assert_allclose(mean0, 0.0, atol=1e-7)
-    np.testing.assert_allclose(std0, 5.0 + 1e-4, rtol=1e-6)
-
-
 @pytest.fixture(scope="module")
 def actor_setup():
     cfg = AgentConfig.preset("tiny")
@@ -67,7 +51,7 @@ def actor_setup():
     task = jax.random.normal(ks[3], (n, cfg.latent_task_size))
 
     def loss(actor_p, wm_p, target_p, start, task):
-        return behavior.actor_loss(actor_p, wm_p, target_p, start, task, jax.random.PRNGKey(2),
+        return losses.actor_loss(actor_p, wm_p, target_p, start, task, jax.random.PRNGKey(2),
                                    cfg=cfg, model=agent.model, actor=agent.actor,
                                    critic=agent.critic)
 
@@ -115,7 +99,7 @@ def test_pcont_discounts_imagination_by_the_predicted_continuation(actor_setup):
         head = {"MLP_0": {**fresh["MLP_0"], last: out}}
         return {"params": {**state.wm_params["params"], "pcont_head": head}}
 
-    fn = jax.jit(lambda wm, k: behavior.actor_loss(
+    fn = jax.jit(lambda wm, k: losses.actor_loss(
         state.actor_params, wm, state.target_params, start, task, k, cfg=cfg_p,
         model=agent_p.model, actor=agent_p.actor, critic=agent_p.critic))
     key = jax.random.PRNGKey(2)
@@ -134,14 +118,14 @@ def test_pcont_discounts_imagination_by_the_predicted_continuation(actor_setup):
 
 def test_value_loss_regresses_returns_and_only_trains_the_critic(actor_setup):
     _, agent, state, _, _, ((_, aux), _) = actor_setup
-    fn = lambda p: behavior.value_loss(p, aux, critic=agent.critic)
+    fn = lambda p: losses.value_loss(p, aux, critic=agent.critic)
     loss, grads = jax.value_and_grad(fn)(state.critic_params)
     value = agent.critic.apply(state.critic_params, aux.feat, aux.task)
     ref = np.mean(np.asarray(aux.weight) * 0.5 * (np.asarray(value) - np.asarray(aux.returns)) ** 2)
     np.testing.assert_allclose(loss, ref, rtol=1e-5)
     assert _abs_sum(grads) > 0
     # The targets carry no gradient into the actor's rollout.
-    g_aux = jax.grad(lambda a: behavior.value_loss(state.critic_params, a, critic=agent.critic))(
+    g_aux = jax.grad(lambda a: losses.value_loss(state.critic_params, a, critic=agent.critic))(
         aux)
     assert _abs_sum(g_aux.returns) == 0.0
 

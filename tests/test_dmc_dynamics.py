@@ -12,8 +12,8 @@ import mujoco
 import numpy as np
 import pytest
 from dm_control import suite
+from dmc_references import MODULES, STANDARD, flat, reference_reward, rollout_states, set_state
 from scipy import stats
-from test_dmc_reference import MODULES, STANDARD, flat, reference_reward, rollout_states, set_state
 
 from hip_jax.envs import dmc
 from hip_jax.envs.dmc.tasks import BENCHMARKS

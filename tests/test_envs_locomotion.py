@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import limit_params
 from mujoco import mjx
 
 from hip_jax import envs
@@ -77,27 +78,6 @@ def test_matches_gymnasium_v5(name):
             assert terminations > 0  # termination was exercised
 
 
-def _limit_params(env):
-    """Env i puts one family at its range limits, the others nominal: wind -10 N on every
-    component, then +-10 N with random signs; joint -20 / +20 Nm, mass 0.1 / 2.5 on every body,
-    friction 0.1 / 3.9; target velocity -6 / +6 and a deactivated actuator (i % nu) throughout
-    (neither adds force). Limits are taken one family at a time and wind +10 N on every
-    component of every body is left out: such extremes (70 N up and forward on the 14 kg
-    HalfCheetah; 0.1 of every mass under 10 N per body) throw the robot into a spin that diverges
-    in float64 C MuJoCo too (its "unstable QACC" warning), which is physics, not a bug.
-    """
-    pert = env.perturbations
-    out = {f: np.repeat(np.asarray(v)[None], 8, 0) for f, v in pert.nominal().items()}
-    for i, f in enumerate(("wind", "wind", "joint", "joint", "mass", "mass", "friction",
-                           "friction")):
-        out[f][i] = pert.config.range(f)[i % 2]
-    out["wind"][1] = np.where(np.random.default_rng(0).integers(0, 2, out["wind"][1].shape),
-                              10.0, -10.0)
-    out["target_velocity"][:] = np.resize(pert.config.range("target_velocity"), 8)
-    out["actuator"][:] = np.eye(env.action_size)[np.arange(8) % env.action_size]
-    return {f: jnp.asarray(v, jnp.float32) for f, v in out.items()}
-
-
 @pytest.mark.parametrize("name", ["hopper", "walker2d"])
 def test_no_nan_at_range_limits(name):
     """1000 random steps of 8 vmapped environments, each family at its range limits.
@@ -107,7 +87,7 @@ def test_no_nan_at_range_limits(name):
     """
     env = envs.make(name, envs.FAMILIES, schedule="inter")
     num = 8
-    params = _limit_params(env)
+    params = limit_params(env)
 
     @jax.jit
     def run(key, params):

@@ -1,12 +1,11 @@
-"""Perturbation families, oracle vector and schedules; bad input; the registry.
+"""Perturbation families, oracle vector and schedules (the registry and its bad-input checks:
+test_envs_registry.py).
 
 The physics tests share one compiled program: HalfCheetah with every family, ``intra`` schedule
 (period 25), batched by the wrapper over 8 environments that start from one physical state with
 a different family active in each (``batch`` fixture).
 """
 
-import sys
-import types
 
 import jax
 import jax.numpy as jnp
@@ -16,86 +15,11 @@ import pytest
 from mujoco import mjx
 
 from hip_jax import envs
-from hip_jax.envs import locomotion, registry
+from hip_jax.envs import locomotion
 from hip_jax.envs.perturbations import FAMILIES, Perturbations, parse_config
 
 enable_x64 = jax.enable_x64 if hasattr(jax, "enable_x64") else jax.experimental.enable_x64
 PERIOD = 25
-
-
-# ---------------------------------------------------------------------------------- bad input
-@pytest.mark.parametrize("kwargs, match", [
-    ({"name": "ant"}, "unknown environment 'ant'.*halfcheetah"),
-    ({"perturbations": ("gravity",), "schedule": "inter"}, "'gravity'.*wind"),
-    ({"perturbations": ("wind", "wind"), "schedule": "inter"}, "more than once"),
-    ({"perturbations": ("wind",), "schedule": "often"}, "'often'.*intra"),
-    ({"perturbations": ("wind",)}, "schedule='inter'"),
-    ({"schedule": "intra", "period": 0}, "period=0"),
-    ({"schedule": "intra", "period": -3}, "period=-3"),
-    ({"schedule": "intra", "period": 2.5}, "period=2.5"),
-    ({"perturbations": ("wind",), "schedule": "inter", "wind": (5.0, -5.0)}, "low 5.0 > high"),
-    ({"perturbations": ("mass",), "schedule": "inter", "mass": (0.0, 2.0)}, "must be > 0"),
-    ({"perturbations": ("friction",), "schedule": "inter", "friction": (-1, 1)}, "> 0"),
-    ({"perturbations": ("joint",), "schedule": "inter", "joint": 3.0}, "pair"),
-    ({"perturbations": ("joint",), "schedule": "inter", "joint": (0, np.inf)}, "finite"),
-    ({"perturbations": ("joint",), "schedule": "inter", "wind": (0, 1)}, "'wind' is not in"),
-    ({"perturbations": ("mass",), "schedule": "inter", "gust": (0, 1)}, "'gust'.*mass_subset"),
-    ({"perturbations": ("mass",), "schedule": "inter", "mass_subset": "few"}, "'few'"),
-    ({"episode_length": 0}, "episode_length=0"),
-])
-def test_bad_input_raises_before_building(monkeypatch, kwargs, match):
-    """Each bad value raises ValueError naming it, before any model is loaded."""
-    def forbidden(*a, **k):
-        raise AssertionError("a model was built before the input was validated")
-
-    monkeypatch.setattr(locomotion, "LocomotionEnv", forbidden)
-    kwargs = {"name": "halfcheetah", **kwargs}
-    with pytest.raises(ValueError, match=match):
-        envs.make(kwargs.pop("name"), **kwargs)
-
-
-def test_wrong_action_shape_raises():
-    env = envs.make("hopper")
-    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traces, compiles nothing
-    with pytest.raises(ValueError, match=r"shape \(6,\).*\(3,\)"):
-        jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
-    benv = envs.wrap(env, 4, action_repeat=2)
-    bstate = jax.eval_shape(benv.reset, jax.random.PRNGKey(0))
-    with pytest.raises(ValueError, match=r"shape \(3,\).*\(4, 3\)"):
-        jax.eval_shape(benv.step, bstate, jax.ShapeDtypeStruct((3,), jnp.float32))
-
-
-def test_registry_names_and_sizes():
-    assert set(envs.names()) >= {"halfcheetah", "hopper", "walker2d"}
-    env = envs.make("walker2d", ("target_velocity", "friction"), "intra", period=50)
-    assert env.perturbations.families == ("friction", "target_velocity")  # canonical order
-    assert env.task_size == 3 and env.config.period == 50
-    full = envs.make("halfcheetah", tuple(reversed(FAMILIES)), "inter")
-    # wind 7 bodies x 3, joint 6, actuator 6, mass 7, friction 2 feet, target velocity 1
-    assert full.task_size == 21 + 6 + 6 + 7 + 2 + 1
-    assert list(full.perturbations.task_slices) == list(FAMILIES)
-    np.testing.assert_allclose(full.perturbations.nominal_friction, [0.4, 0.4])
-    np.testing.assert_allclose(envs.make("hopper", "friction", "inter")
-                               .perturbations.nominal_friction, [2.0])
-    np.testing.assert_allclose(env.perturbations.nominal_friction, [1.9, 1.9])
-
-
-def test_registry_dispatches_to_dmc_and_tolerates_its_absence(monkeypatch):
-    calls = []
-    fake = types.SimpleNamespace(names=lambda: ("fake_task",),
-                                 make=lambda name, **kw: calls.append((name, kw)) or "env")
-    monkeypatch.setitem(sys.modules, "hip_jax.envs.dmc", fake)
-    assert "fake_task" in envs.names()
-    assert envs.make("fake_task", episode_length=10) == "env"
-    assert calls == [("fake_task", {"episode_length": 10})]
-
-    def missing(name):
-        raise ModuleNotFoundError(f"No module named {name!r}", name=name)
-
-    monkeypatch.setattr(registry.importlib, "import_module", missing)
-    assert envs.names() == ("halfcheetah", "hopper", "walker2d")
-    with pytest.raises(ValueError, match="unknown environment 'fake_task'"):
-        envs.make("fake_task")
 
 
 # ------------------------------------------------------------------ sampling, oracle, schedule

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_envs_locomotion import _limit_params
+from conftest import limit_params
 
 from hip_jax import envs
 from hip_jax.envs.perturbations import FAMILIES
@@ -63,7 +63,7 @@ def test_limits_1000_steps_truncation_and_freeze(wrapped):
     lasts ceil(1000 / 3) = 334 agent steps, then the environments are frozen."""
     env, benv, reset, step = wrapped
     assert benv.episode_length == 334
-    params = _limit_params(env)  # the same limits as the locomotion test
+    params = limit_params(env)  # the same limits as the locomotion test
     state = reset(jax.random.PRNGKey(4)).replace(params=params)
     keys = jax.random.split(jax.random.PRNGKey(5), benv.episode_length + 1)
     for t, k in enumerate(keys[:-1]):
@@ -83,3 +83,14 @@ def test_limits_1000_steps_truncation_and_freeze(wrapped):
     np.testing.assert_array_equal(np.asarray(frozen.reward), 0.0)
     np.testing.assert_array_equal(np.asarray(frozen.truncated), 1.0)
     np.testing.assert_array_equal(np.asarray(frozen.step), 1000)
+
+
+def test_wrong_action_shape_raises():
+    env = envs.make("hopper")
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traces, compiles nothing
+    with pytest.raises(ValueError, match=r"shape \(6,\).*\(3,\)"):
+        jax.eval_shape(env.step, state, jax.ShapeDtypeStruct((6,), jnp.float32))
+    benv = envs.wrap(env, 4, action_repeat=2)
+    bstate = jax.eval_shape(benv.reset, jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"shape \(3,\).*\(4, 3\)"):
+        jax.eval_shape(benv.step, bstate, jax.ShapeDtypeStruct((3,), jnp.float32))

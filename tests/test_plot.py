@@ -13,6 +13,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
+from hip_jax import plot as plot_command
 from hip_jax.report import analysis
 from hip_jax.report import plots as plot
 
@@ -118,12 +119,12 @@ def test_report_writes_csv_table_and_png(sweep, tmp_path):
 
 def test_cli(sweep, tmp_path):
     out = tmp_path / "cli.png"
-    assert plot.main([str(sweep / "hip"), "--out", str(out), "--reps", "100"]) == 0
+    assert plot_command.main([str(sweep / "hip"), "--out", str(out), "--reps", "100"]) == 0
     assert out.stat().st_size > 10_000 and (tmp_path / "final_table.md").exists()
     empty = tmp_path / "empty"
     empty.mkdir()
     with pytest.raises(SystemExit) as exc:
-        plot.main([str(empty)])
+        plot_command.main([str(empty)])
     assert exc.value.code == 2
     proc = subprocess.run(
         [sys.executable, "-m", "hip_jax.plot", str(tmp_path / "missing")],

@@ -10,10 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_agent import OBS, TINY, A, K, random_batch
+from conftest import OBS, TINY, A, K, random_batch
 
 from hip_jax.config import AgentConfig
-from hip_jax.model import behavior
+from hip_jax.model import losses, update
 from hip_jax.model.agent import Agent
 
 leaves = jax.tree_util.tree_leaves
@@ -30,7 +30,7 @@ def updated(cfg: AgentConfig):
     """(initial state, state after one jitted update, metrics) on the shared batch and keys."""
     ag = Agent(cfg, OBS, A, K)
     state = ag.init(INIT_KEY)
-    new, metrics = jax.jit(ag.update)(state, BATCH, UPDATE_KEY)
+    new, metrics = jax.jit(functools.partial(update.update_step, ag))(state, BATCH, UPDATE_KEY)
     return state, new, {k: float(v) for k, v in metrics.items()}
 
 
@@ -58,7 +58,7 @@ def test_bfloat16_keeps_parameters_optimiser_state_and_losses_float32():
 def test_bfloat16_gradients_distributions_and_carried_state_are_float32():
     ag = agent(compute_dtype="bfloat16")
     state = ag.init(INIT_KEY)
-    wm_loss = lambda p: ag.world_model_loss(p, BATCH, UPDATE_KEY)
+    wm_loss = lambda p: losses.world_model_loss(ag, p, BATCH, UPDATE_KEY)
     # shapes and dtypes only (no compilation)
     loss, (post, task, metrics) = jax.eval_shape(wm_loss, state.wm_params)
     assert loss.dtype == jnp.float32
@@ -68,7 +68,7 @@ def test_bfloat16_gradients_distributions_and_carried_state_are_float32():
     mean, var = jax.eval_shape(ag.infer_task, state.wm_params, BATCH.context)
     assert mean.dtype == var.dtype == jnp.float32
     flat = lambda x: x.reshape((-1,) + x.shape[2:])
-    actor_loss = lambda p, post, task: behavior.actor_loss(
+    actor_loss = lambda p, post, task: losses.actor_loss(
         p, state.wm_params, state.target_params, jax.tree_util.tree_map(flat, post), flat(task),
         UPDATE_KEY, cfg=ag.cfg, model=ag.model, actor=ag.actor, critic=ag.critic)
     a_loss, aux = jax.eval_shape(actor_loss, state.actor_params, post, task)
@@ -84,7 +84,8 @@ def test_bfloat16_gradients_distributions_and_carried_state_are_float32():
 def test_bfloat16_matmuls_appear_in_the_lowered_update_only_when_asked(compute_dtype):
     ag = agent(compute_dtype=compute_dtype)
     state = ag.init(INIT_KEY)
-    text = jax.jit(ag.update).lower(state, BATCH, UPDATE_KEY).as_text()
+    step = functools.partial(update.update_step, ag)
+    text = jax.jit(step).lower(state, BATCH, UPDATE_KEY).as_text()
     bf16_dots = re.findall(r"dot_general[^\n]*xbf16>[^\n]*->[^\n]*xbf16>", text)
     if compute_dtype == "bfloat16":
         assert len(bf16_dots) > 10  # every layer, forward and backward
@@ -111,7 +112,8 @@ def test_unroll_reaches_every_scan_of_the_update_and_keeps_the_metrics():
     cfg3 = dataclasses.replace(TINY, unroll=3)  # divides neither seq_len 16 nor horizon 5
     for cfg in (cfg1, cfg3):
         ag = Agent(cfg, OBS, A, K)
-        jaxpr = jax.make_jaxpr(ag.update)(ag.init(INIT_KEY), BATCH, UPDATE_KEY)
+        step = functools.partial(update.update_step, ag)
+        jaxpr = jax.make_jaxpr(step)(ag.init(INIT_KEY), BATCH, UPDATE_KEY)
         scans = scan_params(jaxpr)
         # filtering, imagination, lambda-returns (reverse) and their transposes
         assert len(scans) >= 6 and any(p["reverse"] for p in scans)

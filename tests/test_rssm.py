@@ -6,14 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import np_kl
 
 from hip_jax.config import AgentConfig
 from hip_jax.model.networks import (
     Gaussian,
-    gaussian_entropy,
-    gaussian_kl,
-    gaussian_log_prob,
-    orthogonal,
 )
 from hip_jax.model.rssm import (
     WorldModel,
@@ -27,25 +24,6 @@ from hip_jax.model.rssm import (
 )
 
 OBS, A, T, B, L = 4, 2, 3, 3, 6
-
-
-def np_kl(m1, s1, m2, s2):
-    m1, s1, m2, s2 = (np.asarray(x, np.float64) for x in (m1, s1, m2, s2))
-    return np.sum(np.log(s2 / s1) + (s1**2 + (m1 - m2) ** 2) / (2 * s2**2) - 0.5, -1)
-
-
-def test_gaussian_formulas_against_float64():
-    rng = np.random.default_rng(0)
-    m1, m2, x = (rng.normal(size=(5, 7)) for _ in range(3))
-    s1, s2 = (rng.uniform(0.1, 2.0, size=(5, 7)) for _ in range(2))
-    f = lambda a: jnp.asarray(a, jnp.float32)
-    np.testing.assert_allclose(gaussian_kl(Gaussian(f(m1), f(s1)), Gaussian(f(m2), f(s2))),
-                               np_kl(m1, s1, m2, s2), rtol=1e-5, atol=1e-5)
-    ref_lp = np.sum(-0.5 * ((x - m1) / s1) ** 2 - np.log(s1) - 0.5 * np.log(2 * np.pi), -1)
-    np.testing.assert_allclose(gaussian_log_prob(f(x), Gaussian(f(m1), f(s1))), ref_lp,
-                               rtol=1e-5, atol=1e-5)
-    ref_h = np.sum(0.5 * np.log(2 * np.pi * np.e * s1**2), -1)
-    np.testing.assert_allclose(gaussian_entropy(Gaussian(f(m1), f(s1))), ref_h, rtol=1e-5)
 
 
 def test_kl_balancing_value_and_gradients():
@@ -204,25 +182,6 @@ def test_pcont_head_is_a_task_conditioned_bernoulli_on_the_discounted_continuati
     np.testing.assert_allclose(loss_m, loss, rtol=1e-6)
     with pytest.raises(ValueError, match="terminal=None"):
         model_loss(model_p, params_p, obs, action, reward, mask, task, key)
-
-
-@pytest.mark.parametrize("shape", [(8, 8), (6, 3), (3, 6), (2, 3, 4)])
-def test_orthogonal_init_equals_householder_qr(shape):
-    """The LAPACK-free initialiser is jax's orthogonal initialiser: same draw, same matrix."""
-    key = jax.random.PRNGKey(3)
-    got = np.asarray(orthogonal(2.0)(key, shape), np.float64)
-    n_cols = shape[-1]
-    n_rows = int(np.prod(shape)) // n_cols
-    z = np.asarray(jax.random.normal(key, (max(n_rows, n_cols), min(n_rows, n_cols))), np.float64)
-    q, r = np.linalg.qr(z)
-    q = q * np.sign(np.diag(r))
-    want = 2.0 * (q.T if n_rows < n_cols else q).reshape(shape)
-    np.testing.assert_allclose(got, want, atol=2e-5)
-    np.testing.assert_allclose(np.asarray(jax.nn.initializers.orthogonal(2.0)(key, shape)), want,
-                               atol=2e-5)
-    flat = got.reshape(n_rows, n_cols) / 2.0
-    gram = flat.T @ flat if n_rows >= n_cols else flat @ flat.T
-    np.testing.assert_allclose(gram, np.eye(min(n_rows, n_cols)), atol=1e-5)
 
 
 def test_world_model_init_has_no_lapack_qr(setup):

@@ -16,11 +16,14 @@ import subprocess
 import sys
 import textwrap
 
+from hip_jax.training import run_folder
+
 SCRIPT = textwrap.dedent("""
     import json, sys
     import jax
     import hip_jax
     from hip_jax import experiments
+    from hip_jax.training import run_folder
     from hip_jax.training.runner import Run
     hip_jax.enable_compilation_cache()
     assert len(jax.devices()) == 4, jax.devices()
@@ -30,7 +33,7 @@ SCRIPT = textwrap.dedent("""
     for name, devices in (("one", ()), ("all", tuple(jax.devices()))):
         run = Run(config, 4, sys.argv[1] + "/" + name, devices=devices, progress=False)
         run.execute()
-        out[name] = [[json.loads(l) for l in open(f"{run.run_dir}/seed_{s}/metrics.jsonl")]
+        out[name] = [run_folder.read_metrics(run_folder.metrics_path(run.run_dir, s))
                      for s in range(4)]
     print("RESULT" + json.dumps(out))
 """)
@@ -71,9 +74,8 @@ def _two_hosts(out_dir) -> list[list[dict]]:
     for p in procs:
         _, err = p.communicate(timeout=1500)
         assert p.returncode == 0, err[-4000:]
-    assert json.loads((out_dir / "config.json").read_text())["seeds"] == 4
-    return [[json.loads(ln) for ln in open(out_dir / f"seed_{s}" / "metrics.jsonl")]
-            for s in range(4)]
+    assert run_folder.read_json(out_dir, run_folder.CONFIG)["seeds"] == 4
+    return [run_folder.read_metrics(run_folder.metrics_path(out_dir, s)) for s in range(4)]
 
 
 def test_sharded_seeds_match_unsharded(tmp_path):

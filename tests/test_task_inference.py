@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hip_jax.context import Context
 from hip_jax.model.task_inference import (
-    Context,
     SetEncoder,
     TaskInference,
     bayesian_aggregation,

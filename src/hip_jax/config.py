@@ -18,6 +18,8 @@ import dataclasses
 import math
 from typing import Any
 
+from hip_jax.checks import check_int
+
 TASK_SOURCES = ("inferred", "none", "oracle")
 CONTEXT_PADDINGS = ("mask", "zeros")
 TARGET_UPDATES = ("soft", "hard")
@@ -150,16 +152,12 @@ class AgentConfig:
             "target_period", "batch_size", "seq_len", "unroll",
         )
         for name in positive_ints:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                _fail(name, value, "an integer >= 1")
+            _int(self, name, 1)
         if not isinstance(self.pcont, bool):
             _fail("pcont", self.pcont, "true or false")
         for name in ("encoder_layers", "decoder_layers", "reward_layers", "value_layers",
                      "actor_layers", "pcont_layers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                _fail(name, value, "an integer >= 0")
+            _int(self, name, 0)
         positive = (
             "task_prior_var", "task_min_var", "min_std", "actor_init_std", "actor_mean_scale",
             "actor_min_std", "model_lr", "actor_lr", "value_lr", "grad_clip", "adam_eps",
@@ -185,11 +183,6 @@ class AgentConfig:
             if not _is_real(value) or not 0 <= value <= 1:
                 _fail(name, value, "a number in [0, 1]")
 
-    @property
-    def task_input_size(self) -> int | None:
-        """Size of ``l`` as the networks see it; ``None`` for oracle (the env's task size)."""
-        return {"inferred": self.latent_task_size, "none": 0, "oracle": None}[self.task_source]
-
     @staticmethod
     def preset(name: str, **overrides: Any) -> AgentConfig:
         """A named size preset, with optional field overrides.
@@ -204,6 +197,12 @@ class AgentConfig:
         if bad:
             raise ValueError(f"unknown AgentConfig field(s) {bad}: allowed {sorted(fields)}")
         return AgentConfig(**{**PRESETS[name], **overrides})
+
+
+def _int(config: Any, name: str, low: int, allowed: str | None = None) -> None:
+    """Validate the integer field ``name`` of ``config`` (and store it as a Python int)."""
+    value = check_int(f"{type(config).__name__}.{name}", getattr(config, name), low, allowed)
+    object.__setattr__(config, name, value)
 
 
 def _is_real(value: Any) -> bool:
@@ -232,12 +231,10 @@ PRESETS: dict[str, dict[str, Any]] = {
 # ------------------------------------------------------------------------------------------------
 # Environment, training and run configuration (hip_jax.training.trainer; the command line).
 
+# When the perturbation values change (Appendix C; hip_jax.envs.perturbations uses these too):
+# "none" (nominal), "inter" (at every reset), "intra" (also every ``period`` environment steps).
 SCHEDULES = ("none", "inter", "intra")
-
-
-def _check_int(owner: str, name: str, value: Any, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{owner}.{name}={value!r} is invalid: allowed an integer >= {low}")
+DEFAULT_PERIOD = 200
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,7 +255,7 @@ class EnvConfig:
     name: str = "halfcheetah"
     perturbations: tuple = ()
     schedule: str = "none"
-    period: int = 200
+    period: int = DEFAULT_PERIOD
     ranges: tuple = ()
     action_repeat: int = 2
     solver_iterations: int = 0
@@ -276,13 +273,10 @@ class EnvConfig:
         if self.schedule not in SCHEDULES:
             raise ValueError(f"EnvConfig.schedule={self.schedule!r} is invalid: allowed one of "
                              f"{SCHEDULES}")
-        _check_int("EnvConfig", "period", self.period, 1)
-        _check_int("EnvConfig", "action_repeat", self.action_repeat, 1)
+        _int(self, "period", 1)
+        _int(self, "action_repeat", 1)
         for name in ("solver_iterations", "ls_iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"EnvConfig.{name}={value!r} is invalid: allowed an integer >= 1, "
-                                 "or 0 for the environment's default")
+            _int(self, name, 0, "an integer >= 1, or 0 for the environment's default")
         if not isinstance(self.eulerdamp, bool):
             raise ValueError(f"EnvConfig.eulerdamp={self.eulerdamp!r} is invalid: allowed True "
                              "(MuJoCo's default) or False")
@@ -347,9 +341,9 @@ class TrainConfig:
     def __post_init__(self):
         for name in ("num_envs", "train_steps", "seed_steps", "env_steps", "eval_every",
                      "eval_episodes", "checkpoint_every", "keep_checkpoints"):
-            _check_int("TrainConfig", name, getattr(self, name), 1)
+            _int(self, name, 1)
         for name in ("epoch_steps", "episode_length", "replay_steps"):
-            _check_int("TrainConfig", name, getattr(self, name), 0)
+            _int(self, name, 0)
         if not isinstance(self.context_warmup, bool):
             raise ValueError(f"TrainConfig.context_warmup={self.context_warmup!r} is invalid: "
                              "allowed true or false")

@@ -38,7 +38,7 @@ def parser(prog: str = "python -m hip_jax.run") -> argparse.ArgumentParser:
     return p
 
 
-def print_list(out=sys.stdout) -> None:
+def print_list(out=None) -> None:
     reg = experiments.registry()
     width = max(len(n) for n in reg)
     for name, exp in reg.items():

@@ -5,6 +5,7 @@
 environment with action repeat and auto-reset (:mod:`hip_jax.envs.wrappers`).
 """
 
+from hip_jax.envs import _mjx  # noqa: F401  (first: MJX without Warp's import messages)
 from hip_jax.envs.base import Env, State
 from hip_jax.envs.perturbations import DEFAULT_RANGES, FAMILIES, SCHEDULES
 from hip_jax.envs.registry import make, names

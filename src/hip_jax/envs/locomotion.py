@@ -56,13 +56,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from mujoco import mjx
 
+from hip_jax.checks import check_int
+from hip_jax.config import DEFAULT_PERIOD
 from hip_jax.envs import solver
 from hip_jax.envs.base import State
 from hip_jax.envs.perturbations import PerturbationConfig, Perturbations, parse_config
@@ -150,7 +152,7 @@ class LocomotionEnv:
                  episode_length: int = EPISODE_LENGTH, solver_iterations: int = 0,
                  ls_iterations: int = 0, eulerdamp: bool = True):
         self.name, self.spec, self.config = name, ROBOTS[name], config
-        self.mj_model = mujoco.MjModel.from_xml_path(asset_path(self.spec.xml))
+        self.mj_model = load_model(asset_path(self.spec.xml))
         solver.apply(self.mj_model, *resolve_solver(name, solver_iterations, ls_iterations),
                      eulerdamp)
         self.perturbations = Perturbations(config, self.mj_model, feet=self.spec.feet)
@@ -254,13 +256,30 @@ class LocomotionEnv:
                      step=step, params=new_params, key=key, info=info)
 
 
+def load_model(path: str) -> mujoco.MjModel:
+    """The ``MjModel`` of a Gymnasium asset. MuJoCo's deprecation warning about the asset's own
+    ``settotalmass`` attribute (HalfCheetah's model file, not ours to change; the total mass is
+    set as before) is dropped; any other MuJoCo warning is re-issued as a Python warning."""
+    caught: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(caught.append)
+    try:
+        model = mujoco.MjModel.from_xml_path(path)
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    for message in caught:
+        if "settotalmass" not in message:
+            warnings.warn(f"MuJoCo: {message}", stacklevel=2)
+    return model
+
+
 def resolve_solver(name: str, solver_iterations: int = 0, ls_iterations: int = 0):
     """``(iterations, ls_iterations)`` in force for robot ``name``: 0 takes its default."""
     default = SOLVER_DEFAULTS[name]
     return int(solver_iterations) or default[0], int(ls_iterations) or default[1]
 
 
-def make(name: str, perturbations=(), schedule: str = "none", period: int = 200, *,
+def make(name: str, perturbations=(), schedule: str = "none", period: int = DEFAULT_PERIOD, *,
          episode_length: int = EPISODE_LENGTH, solver_iterations: int = 0,
          ls_iterations: int = 0, eulerdamp: bool = True, **ranges) -> LocomotionEnv:
     """A locomotion robot (one of :data:`ROBOTS`); see ``hip_jax.envs.make`` for the arguments.
@@ -271,9 +290,7 @@ def make(name: str, perturbations=(), schedule: str = "none", period: int = 200,
     """
     if name not in ROBOTS:
         raise ValueError(f"unknown robot {name!r}; allowed: {tuple(ROBOTS)}")
-    if (isinstance(episode_length, bool) or not isinstance(episode_length, (int, np.integer))
-            or episode_length <= 0):
-        raise ValueError(f"episode_length={episode_length!r}: expected an int > 0")
+    check_int("episode_length", episode_length)
     solver.check(solver_iterations, ls_iterations, eulerdamp)
     config = parse_config(perturbations, schedule, period, **ranges)
     return LocomotionEnv(name, config, episode_length, solver_iterations, ls_iterations,

@@ -58,8 +58,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from hip_jax.checks import check_int
+from hip_jax.config import DEFAULT_PERIOD, SCHEDULES
+from hip_jax.pytree import tree_where
+
 FAMILIES = ("wind", "joint", "actuator", "mass", "friction", "target_velocity")
-SCHEDULES = ("none", "inter", "intra")
 DEFAULT_RANGES = {
     "wind": (-10.0, 10.0),
     "joint": (-20.0, 20.0),
@@ -78,7 +81,7 @@ class PerturbationConfig:
 
     families: tuple[str, ...] = ()
     schedule: str = "none"
-    period: int = 200
+    period: int = DEFAULT_PERIOD
     ranges: tuple[tuple[str, tuple[float, float]], ...] = ()
     mass_subset: str = "random"
 
@@ -104,7 +107,8 @@ def _parse_range(name: str, value) -> tuple[float, float]:
     return low, high
 
 
-def parse_config(perturbations=(), schedule="none", period=200, **options) -> PerturbationConfig:
+def parse_config(perturbations=(), schedule="none", period=DEFAULT_PERIOD,
+                 **options) -> PerturbationConfig:
     """Validates the perturbation arguments of ``make``; every error is a ``ValueError``.
 
     Args:
@@ -127,8 +131,7 @@ def parse_config(perturbations=(), schedule="none", period=200, **options) -> Pe
         raise ValueError(f"perturbation families {dup} are given more than once")
     if not isinstance(schedule, str) or schedule not in SCHEDULES:
         raise _bad("schedule", schedule, SCHEDULES)
-    if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period <= 0:
-        raise ValueError(f"period={period!r}: expected an int > 0 (environment steps)")
+    check_int("period", period)
     if schedule == "none" and perturbations:
         raise ValueError(
             f"perturbations {perturbations} need a schedule: pick schedule='inter' (new values "
@@ -150,10 +153,6 @@ def parse_config(perturbations=(), schedule="none", period=200, **options) -> Pe
     if subset not in MASS_SUBSETS:
         raise _bad("mass_subset", subset, MASS_SUBSETS)
     return PerturbationConfig(families, schedule, int(period), ranges, subset)
-
-
-def _tree_where(cond, new, old):
-    return jax.tree.map(lambda a, b: jnp.where(cond, a, b), new, old)
 
 
 class Perturbations:
@@ -310,7 +309,7 @@ class Perturbations:
             return params, key
         key, sub = jax.random.split(key)
         change = (step % self.config.period) == 0
-        return _tree_where(change, self.sample(sub), params), key
+        return tree_where(change, self.sample(sub), params), key
 
     # -- application ---------------------------------------------------------------------------
     def prepare(self, mx):

@@ -1,33 +1,22 @@
 """``make`` and ``names``: every environment hip_jax provides, by name.
 
-Locomotion robots (:mod:`hip_jax.envs.locomotion`) are built here; DMC names are dispatched to
-:mod:`hip_jax.envs.dmc` when that module is present (it is imported lazily, on first use).
+Locomotion robots (:mod:`hip_jax.envs.locomotion`, Gymnasium v5) and the DeepMind Control
+Suite (:mod:`hip_jax.envs.dmc`) are the two families of names.
 """
 
 from __future__ import annotations
 
-import importlib
-
-from hip_jax.envs import locomotion
-
-
-def _dmc():
-    """The DMC module, or None where it does not exist (yet)."""
-    try:
-        return importlib.import_module("hip_jax.envs.dmc")
-    except ModuleNotFoundError as e:
-        if e.name == "hip_jax.envs.dmc":
-            return None
-        raise
+from hip_jax.config import DEFAULT_PERIOD
+from hip_jax.envs import dmc, locomotion
 
 
 def names() -> tuple[str, ...]:
     """Every name :func:`make` accepts: the locomotion robots, then the DMC environments."""
-    dmc = _dmc()
-    return tuple(locomotion.ROBOTS) + (tuple(dmc.names()) if dmc is not None else ())
+    return tuple(locomotion.ROBOTS) + tuple(dmc.names())
 
 
-def make(name: str, perturbations=(), schedule: str = "none", period: int = 200, **ranges):
+def make(name: str, perturbations=(), schedule: str = "none", period: int = DEFAULT_PERIOD,
+         **ranges):
     """Builds the environment ``name`` (one of :func:`names`).
 
     Args:
@@ -55,15 +44,14 @@ def make(name: str, perturbations=(), schedule: str = "none", period: int = 200,
     """
     if isinstance(name, str) and name in locomotion.ROBOTS:
         return locomotion.make(name, perturbations, schedule, period, **ranges)
-    dmc = _dmc()
-    if dmc is not None and isinstance(name, str) and name in dmc.names():
+    if isinstance(name, str) and name in dmc.names():
         kwargs = dict(ranges)
         # forward only what differs from the defaults: DMC validates what it accepts
         if perturbations not in ((), [], None):
             kwargs["perturbations"] = perturbations
         if schedule != "none":
             kwargs["schedule"] = schedule
-        if period != 200:
+        if period != DEFAULT_PERIOD:
             kwargs["period"] = period
         return dmc.make(name, **kwargs)
     raise ValueError(f"unknown environment {name!r}; allowed: {names()}")

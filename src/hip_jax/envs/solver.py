@@ -19,6 +19,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from hip_jax.checks import check_int
+
 KEYWORDS = ("solver_iterations", "ls_iterations", "eulerdamp")
 
 
@@ -26,10 +28,7 @@ def check(solver_iterations=0, ls_iterations=0, eulerdamp=True) -> None:
     """``ValueError`` naming the option unless both counts are ints >= 0 and eulerdamp a bool."""
     for option, value in (("solver_iterations", solver_iterations),
                           ("ls_iterations", ls_iterations)):
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
-                or value < 0:
-            raise ValueError(f"{option}={value!r}: expected an int >= 1, or 0 for the "
-                             "environment's default")
+        check_int(option, value, 0, "an integer >= 1, or 0 for the environment's default")
     if not isinstance(eulerdamp, (bool, np.bool_)):
         raise ValueError(f"eulerdamp={eulerdamp!r}: expected True (MuJoCo's implicit joint damping "
                          "in the Euler integrator, the model files' setting) or False")

@@ -39,29 +39,16 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from hip_jax.checks import check_int
 from hip_jax.envs.base import State
+from hip_jax.pytree import tree_where
 
 WRAPPER_INFO = ("last_obs", "first", "step_task")
 
 
 def _finished(state: State) -> jax.Array:
     return (state.done > 0) | (state.truncated > 0) | (state.info["nan"] > 0)
-
-
-def _where(cond, new, old):
-    def pick(a, b):
-        c = jnp.reshape(cond, cond.shape + (1,) * (a.ndim - cond.ndim))
-        return jnp.where(c, a, b)
-
-    return jax.tree.map(pick, new, old)
-
-
-def _positive_int(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise ValueError(f"{name}={value!r}: expected an int > 0")
-    return value
 
 
 class BatchedEnv:
@@ -80,8 +67,8 @@ class BatchedEnv:
         shape = (num_envs,) if not isinstance(num_envs, (tuple, list)) else tuple(num_envs)
         if not shape:
             raise ValueError(f"num_envs={num_envs!r}: expected an int > 0 or a tuple of them")
-        shape = tuple(int(_positive_int("num_envs", n)) for n in shape)
-        action_repeat = int(_positive_int("action_repeat", action_repeat))
+        shape = tuple(check_int("num_envs", n) for n in shape)
+        action_repeat = check_int("action_repeat", action_repeat)
         if not isinstance(auto_reset, bool):
             raise ValueError(f"auto_reset={auto_reset!r}: expected True or False")
         self.env, self.batch_shape, self.num_envs = env, shape, math.prod(shape)
@@ -123,7 +110,7 @@ class BatchedEnv:
             st, total, fin, used = carry
             used = jnp.where(fin, used, st.info["task"])  # in force during this substep
             nxt = self.env.step(st, action)
-            st = _where(fin, st, nxt)
+            st = tree_where(fin, st, nxt)
             total = total + jnp.where(fin, 0.0, nxt.reward).astype(total.dtype)
             return (st, total, fin | _finished(st), used), None
 
@@ -147,7 +134,7 @@ class BatchedEnv:
             def reset_finished(st):
                 keys = jax.vmap(jax.random.split)(st.key)
                 fresh = jax.vmap(self.env.reset)(keys[:, 1])
-                return _where(finished, fresh, st)
+                return tree_where(finished, fresh, st)
 
             core = self._with_info(out)  # the env's own info entries, as a reset has them
             new = jax.lax.cond(jnp.any(finished), reset_finished, lambda st: st, core)

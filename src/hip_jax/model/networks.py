@@ -231,8 +231,10 @@ def tanh_normal_mode(mean: jax.Array) -> jax.Array:
 def global_norm(tree) -> jax.Array:
     """The global L2 norm of a pytree, as ``sqrt(sum of vdot(x, x) over leaves)``.
 
-    Written out (rather than ``optax.global_norm``) because ``optax.clip_by_global_norm`` failed to
-    compile on the full Dreamer update with JAX 0.11.2 on the GPU (reference-facts section 7).
+    Written out, with :func:`clip_by_global_norm`, rather than taken from optax: an earlier
+    version of this project saw ``optax.clip_by_global_norm`` fail to compile on the full update
+    on a GPU (not re-checked with the pinned JAX; ``tests/test_networks.py`` checks that both
+    give optax's numbers).
     """
     leaves = jax.tree_util.tree_leaves(tree)
     if not leaves:

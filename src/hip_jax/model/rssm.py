@@ -36,6 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from hip_jax.config import AgentConfig
+from hip_jax.context import Context
 from hip_jax.model.networks import (
     MLP,
     Gaussian,
@@ -49,7 +50,7 @@ from hip_jax.model.networks import (
     to_float32,
     unit_gaussian_log_prob,
 )
-from hip_jax.model.task_inference import Context, TaskInference
+from hip_jax.model.task_inference import TaskInference
 
 
 @struct.dataclass

@@ -26,24 +26,9 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-from flax import struct
 
+from hip_jax.context import Context
 from hip_jax.model.networks import dense, to_float32
-
-
-@struct.dataclass
-class Context:
-    """A set of N transitions per batch element, ordered oldest..newest on axis -2 (-1 for mask).
-
-    Attributes: obs [..., N, O], action [..., N, A], reward [..., N], next_obs [..., N, O],
-    mask [..., N] (1.0 for a real transition, 0.0 for a missing one at an episode start).
-    """
-
-    obs: jax.Array
-    action: jax.Array
-    reward: jax.Array
-    next_obs: jax.Array
-    mask: jax.Array
 
 
 def bayesian_aggregation(

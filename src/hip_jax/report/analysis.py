@@ -29,6 +29,8 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import scipy.stats
 
+from hip_jax.checks import check_int
+
 __all__ = [
     "STATISTICS",
     "Curve",
@@ -102,8 +104,7 @@ def _statistic(statistic: Statistic) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def _check(reps: int, confidence: float) -> None:
-    if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1:
-        raise ValueError(f"reps={reps!r}; allowed: an int >= 1")
+    check_int("reps", reps)
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence={confidence!r}; allowed: a float in (0, 1)")
 

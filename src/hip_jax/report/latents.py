@@ -15,7 +15,7 @@ Dreamers.
   writes at its end (:meth:`hip_jax.training.runner.Run.execute`, through
   :meth:`hip_jax.training.trainer.Trainer.record_latents`): ``eval_episodes`` evaluation
   episodes of the trained agent, for every seed, one row per valid step (see :func:`save_latents`).
-- ``python -m hip_jax.latents RUN_DIR [OTHER_RUN_DIR ...] [--seed K] [--out PNG]`` (:func:`main`)
+- ``python -m hip_jax.latents RUN_DIR [OTHER_RUN_DIR ...] [--seed K] [--out PNG]``
   draws the panels of ``RUN_DIR/latents.npz`` (one seed: the run's first by default) into
   ``RUN_DIR/latents.png``; other run folders of the same experiment (e.g. the vanilla and oracle
   runs of a sweep) add their latent state spaces, as in Figure 5. Points are coloured by the
@@ -28,15 +28,15 @@ Host-side NumPy only: pass arrays fetched from the device (``jax.device_get``).
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["LatentsFileError", "figure_from_runs", "latent_space_figure", "load_latents", "main",
+from hip_jax.checks import check_int
+
+__all__ = ["LatentsFileError", "figure_from_runs", "latent_space_figure", "load_latents",
            "plot_latents", "save_latents", "tsne_projection"]
 
 FILE_NAME = "latents.npz"
@@ -66,8 +66,7 @@ def tsne_projection(
         raise ValueError(
             f"perplexity={perplexity!r}; allowed: 0 < perplexity < N = {x.shape[0]} points"
         )
-    if isinstance(n_threads, bool) or not isinstance(n_threads, int) or n_threads < 1:
-        raise ValueError(f"n_threads={n_threads!r}; allowed: an int >= 1")
+    check_int("n_threads", n_threads)
     from sklearn.manifold import TSNE  # imported here: the runner imports this module
     from threadpoolctl import threadpool_limits
 
@@ -203,8 +202,8 @@ def latent_space_figure(
         olead = np.shape(oh)[:-1]
         ostates = np.concatenate([_flatten("h", oh, None), _flatten("s", os_, olead)], axis=-1)
         entries.append((f"{name}\nlatent state space", ostates, _point_labels(olab, olead)))
-    if max_points is not None and (isinstance(max_points, bool) or max_points < 2):
-        raise ValueError(f"max_points={max_points!r}; allowed: an int >= 2 or None")
+    if max_points is not None:
+        check_int("max_points", max_points, 2, "an integer >= 2 or None")
     for name, points, _ in entries:
         n = points.shape[0] if max_points is None else min(points.shape[0], max_points)
         if not 0.0 < perplexity < n:
@@ -363,35 +362,3 @@ def figure_from_runs(run_dirs: Sequence[str | os.PathLike], path: str | os.PathL
                         others=others, perplexity=p, seed=0, max_points=max_points,
                         title=title, n_threads=n_threads)
     return os.fspath(path)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m hip_jax.latents RUN_DIR [OTHER_RUN_DIR ...]``: see the module docstring."""
-    parser = argparse.ArgumentParser(
-        prog="python -m hip_jax.latents",
-        description="t-SNE panels of the latent task and state spaces of finished runs "
-                    "(paper, Appendix 'Latent Space Visualizations', Figure 5) from "
-                    f"RUN_DIR/{FILE_NAME}.")
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
-                        help="run folders; the first gives the task and state panels, the others "
-                             "(e.g. vanilla, oracle) their state panels")
-    parser.add_argument("--seed", type=int, default=None,
-                        help="seed id to draw (default: the first seed of each file)")
-    parser.add_argument("--out", default=None, help="PNG to write (default RUN_DIR/latents.png)")
-    parser.add_argument("--perplexity", type=float, default=30.0)
-    parser.add_argument("--max-points", type=int, default=3000,
-                        help="t-SNE points per panel at most (a random subset beyond)")
-    parser.add_argument("--threads", type=int, default=1, help="OpenMP threads of t-SNE")
-    args = parser.parse_args(argv)
-    try:
-        out = figure_from_runs(args.run_dirs, args.out, args.seed, args.perplexity,
-                               args.max_points, args.threads)
-    except (LatentsFileError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(f"wrote {out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

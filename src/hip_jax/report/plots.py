@@ -20,28 +20,24 @@ aggregated per point over the seeds that reached it.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
-import json
 import math
 import os
 import re
-import sys
-import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from hip_jax.report import analysis
+from hip_jax.training import run_folder
 
 __all__ = [
     "AgentRuns",
     "eval_matrix",
     "final_scores",
     "find_runs",
-    "main",
     "make_report",
     "plot_curves",
     "read_metrics",
@@ -73,27 +69,10 @@ class AgentRuns:
 
 
 def read_metrics(path: str | os.PathLike) -> list[dict]:
-    """The records of one ``metrics.jsonl``, skipping a half-written last line.
-
-    A malformed line elsewhere is skipped with a warning; records without a numeric
-    ``env_steps`` are dropped.
-    """
-    with open(path, encoding="utf-8", errors="replace") as f:
-        text = f.read()
-    lines = text.split("\n")
-    records = []
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            if i != len(lines) - 1:  # not the unterminated last line: a damaged file
-                warnings.warn(f"{path}: skipping malformed line {i + 1}", stacklevel=2)
-            continue
-        if isinstance(record, dict) and _number(record.get("env_steps")) is not None:
-            records.append(record)
-    return records
+    """The records of one ``metrics.jsonl`` (:func:`hip_jax.training.run_folder.read_metrics`:
+    a half-written last line is skipped, a malformed line elsewhere skipped with a warning)
+    that have a numeric ``env_steps``."""
+    return [r for r in run_folder.read_metrics(path) if _number(r.get("env_steps")) is not None]
 
 
 def _number(x) -> float | None:
@@ -113,7 +92,7 @@ def find_runs(directory: str | os.PathLike) -> list[AgentRuns]:
         records = {}
         for name in subdirs:
             match = _SEED_DIR.match(name)
-            path = os.path.join(here, name, "metrics.jsonl")
+            path = os.path.join(here, name, run_folder.METRICS)
             if match and os.path.isfile(path):
                 records[int(match.group(1))] = read_metrics(path)
         if records:
@@ -270,32 +249,3 @@ def make_report(
         "summary": write_summary_csv(runs, os.path.join(folder, "summary.csv")),
         "table": write_final_table(runs, os.path.join(folder, "final_table.md"), reps, seed),
     }
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m hip_jax.plot",
-        description="Plot evaluation curves (IQM, 95%% bootstrap CI) and write summary.csv and "
-        "final_table.md for a run folder or a sweep folder.",
-    )
-    parser.add_argument("directory", help="run folder (with seed_<k>/) or a sweep folder above")
-    parser.add_argument("--out", help="PNG path (default DIR/curves.png); tables go beside it")
-    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
-    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
-    parser.add_argument("--title", help="figure title (default: the folder name)")
-    args = parser.parse_args(argv)
-    if not os.path.isdir(args.directory):
-        parser.error(f"directory {args.directory!r} does not exist or is not a folder")
-    if args.reps < 1:
-        parser.error(f"--reps {args.reps}: must be >= 1")
-    try:
-        paths = make_report(args.directory, args.out, args.reps, args.seed, args.title)
-    except ValueError as err:
-        parser.error(str(err))
-    for path in paths.values():
-        print(path)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

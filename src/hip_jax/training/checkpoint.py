@@ -1,8 +1,9 @@
 """Checkpoints of the whole (seed-batched) train state, on top of ``orbax.checkpoint``.
 
-The train state is one pytree (see ``notes/architecture.md``: params and optimiser states,
-replay buffer, environment and acting states, PRNG keys, counters); a checkpoint saves it whole,
-together with a small JSON ``metadata`` dict (epoch, env steps, config hash, ...).
+The train state is one pytree (:class:`hip_jax.training.trainer.TrainState`: parameters and
+optimiser states, replay buffer, environment and acting states, PRNG keys, counters); a
+checkpoint saves it whole, together with a small JSON ``metadata`` dict (epoch, env steps,
+config hash, ...).
 
 Layout: ``DIRECTORY/<step>/{state,metadata}``, written by an ``ocp.CheckpointManager``. Orbax
 writes every step into ``<step>.orbax-checkpoint-tmp`` and renames it to ``<step>`` only once both
@@ -35,6 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
+
+from hip_jax.checks import check_int
 
 __all__ = ["Checkpointer"]
 
@@ -149,12 +152,8 @@ class Checkpointer:
         async_save: bool = True,
         read_only: bool = False,
     ):
-        if max_to_keep is not None and (
-            isinstance(max_to_keep, bool) or not isinstance(max_to_keep, int) or max_to_keep < 1
-        ):
-            raise ValueError(
-                f"max_to_keep={max_to_keep!r}; allowed: an int >= 1, or None (keep all)"
-            )
+        if max_to_keep is not None:
+            check_int("max_to_keep", max_to_keep, 1, "an integer >= 1, or None (keep all)")
         self.directory = os.path.abspath(os.fspath(directory))
         if read_only and not os.path.isdir(self.directory):
             raise ValueError(f"directory={self.directory!r} does not exist (read_only=True)")
@@ -193,9 +192,7 @@ class Checkpointer:
         """
         if self.read_only:
             raise ValueError(f"save(step={step}) on a read_only Checkpointer of {self.directory!r}")
-        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
-            raise ValueError(f"step={step!r}; allowed: a non-negative int")
-        step = int(step)
+        step = check_int("step", step, 0)
         self._manager.wait_until_finished()
         last = self.latest_step()
         if last is not None and step <= last:

@@ -37,7 +37,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hip_jax.model.task_inference import Context
+from hip_jax.checks import check_int
+from hip_jax.context import Context
 
 
 @struct.dataclass
@@ -115,8 +116,7 @@ class Batch:
 
 def _check_int(low: int, **values: int) -> None:
     for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"replay: {name}={value!r} is invalid: allowed an integer >= {low}")
+        check_int(f"replay: {name}", value, low)
 
 
 _DATA = ("obs", "action", "reward", "terminal", "task")
@@ -212,6 +212,15 @@ def begin(buffer: Buffer, first: Steps, mask: jax.Array) -> Buffer:
     if buffer.seq_len == 1:  # a window of one row fits at once
         buffer = _mark(buffer, buffer.count - 1, mask)
     return buffer
+
+
+def episodes(first: Steps, steps: Steps) -> Steps:
+    """Episodes in the storage convention from a time-major recording: ``first`` ``[E, ...]``
+    (the rows of the reset observations) and ``steps`` ``[T, E, ...]`` (the rows of the T agent
+    steps that followed) become episode-major ``[E, T + 1, ...]`` rows, the input of
+    :func:`from_episodes`."""
+    return jax.tree_util.tree_map(
+        lambda f, s: jnp.swapaxes(jnp.concatenate([f[None], s], 0), 0, 1), first, steps)
 
 
 def from_episodes(obs: jax.Array, action: jax.Array, reward: jax.Array, terminal: jax.Array,

@@ -1,17 +1,6 @@
 """The host side of a run: compile once, step the jitted trainer chunk by chunk, log, checkpoint.
 
-A run folder holds one agent of one experiment with its seeds vmapped in one program::
-
-    RUN_DIR/config.json                 the resolved config (and the seeds)
-    RUN_DIR/seed_<k>/metrics.jsonl      one JSON object per epoch
-    RUN_DIR/seed_<k>/tb/                TensorBoard events
-    RUN_DIR/checkpoints/<chunk>/        orbax checkpoints of the whole seed-batched TrainState
-                                        (metadata: chunk, epoch, evaluation history)
-    RUN_DIR/latents.npz                 after the last chunk: the latent trajectories of
-                                        ``eval_episodes`` evaluation episodes of every seed
-                                        (hip_jax.report.latents.save_latents; drawn by
-                                        ``python -m hip_jax.latents RUN_DIR``)
-    RUN_DIR/done.json                   written when the last chunk is finished
+The run folder's layout and files are those of :mod:`hip_jax.training.run_folder`.
 
 The last record of every chunk in ``metrics.jsonl`` carries the evaluation: every key the
 trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length`` and the
@@ -34,14 +23,15 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import math
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from hip_jax.checks import check_int
 from hip_jax.config import Config
+from hip_jax.training import run_folder
 from hip_jax.training.checkpoint import Checkpointer
 from hip_jax.training.trainer import Trainer
 
@@ -54,10 +44,7 @@ class RunFolderError(ValueError):
     """The run folder holds another run (a different config, number of seeds or format)."""
 
 
-# The run folder's format. 2: the step-counted protocol (replay of steps per environment,
-# environments and acting states in the checkpoint). Folders without a format are the
-# episode-based protocol of earlier versions, whose checkpoints and epochs mean something else.
-FOLDER_FORMAT = 2
+FOLDER_FORMAT = run_folder.FORMAT
 LATENTS_KEY = 0x1A7E  # folded into a seed's final key for the latent recording
 
 
@@ -145,8 +132,7 @@ class Run:
 
     def __post_init__(self):
         self.run_dir = Path(self.run_dir)
-        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
-            raise ValueError(f"seeds={self.seeds!r} is invalid: allowed an integer >= 1")
+        check_int("seeds", self.seeds)
         self.trainer = Trainer(self.config)  # validates the environment before compiling
         # any devices given (one included) go through the mesh: the same code path at every size
         self.sharding = _mesh_sharding(self.devices, self.seeds) if self.devices else None
@@ -175,18 +161,17 @@ class Run:
         return call
 
     def _seed_dirs(self):
-        return [self.run_dir / f"seed_{self.offset + s}" for s in range(self.seeds)]
+        return [run_folder.seed_dir(self.run_dir, self.offset + s) for s in range(self.seeds)]
 
     def _write_config(self):
         self.run_dir.mkdir(parents=True, exist_ok=True)
         record = dict(config=json.loads(json.dumps(self.config.to_dict())), seeds=self.seeds,
                       offset=self.offset, jax=jax.__version__,
                       device=jax.devices()[0].device_kind, format=FOLDER_FORMAT)
-        path = self.run_dir / "config.json"
         if jax.process_index() != 0:  # process 0 checks and writes
             return
-        if path.exists():
-            old = json.loads(path.read_text())
+        old = run_folder.read_json(self.run_dir, run_folder.CONFIG)
+        if old is not None:
             if old.get("format") != FOLDER_FORMAT:
                 raise RunFolderError(
                     f"run folder {self.run_dir} was written by an older hip_jax (format "
@@ -196,23 +181,7 @@ class Run:
             if old.get("config") != record["config"] or old.get("seeds") != self.seeds:
                 raise RunFolderError(f"run folder {self.run_dir} holds a different config or "
                                      "seed count: choose another --out or delete it")
-        path.write_text(json.dumps(record, indent=2, sort_keys=True))
-
-    @staticmethod
-    def _truncate_metrics(path: Path, epochs: int):
-        if not path.exists():
-            return
-        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
-        kept = []
-        for ln in lines:
-            try:
-                rec = json.loads(ln)
-            except json.JSONDecodeError:
-                break
-            if rec.get("epoch", 0) > epochs:
-                break
-            kept.append(ln)
-        path.write_text("".join(k + "\n" for k in kept))
+        run_folder.write_json(self.run_dir, run_folder.CONFIG, record, indent=2, sort_keys=True)
 
     # ------------------------------------------------------------------------------ the run
     def execute(self, max_chunks: int | None = None) -> dict | None:
@@ -223,15 +192,17 @@ class Run:
         """
         cfg, trainer = self.config, self.trainer
         self._write_config()
-        if (self.run_dir / "done.json").exists():
-            return json.loads((self.run_dir / "done.json").read_text())
+        done = run_folder.read_json(self.run_dir, run_folder.DONE)
+        if done is not None:
+            return done
         # the seed ids (plain integers, the same on every process) go in; keys are made inside
         ids = seed_ids(self.seeds, self.offset)
         if self.sharding is not None:
             ids = jax.make_array_from_callback(ids.shape, self.sharding, lambda i: ids[i])
         init = self._jit(lambda i: jax.vmap(trainer.init)(keys_of(i)))
         chunk = self._jit_chunk(jax.vmap(trainer.chunk, in_axes=(0, None)))
-        ckpt = Checkpointer(self.run_dir / "checkpoints", max_to_keep=cfg.train.keep_checkpoints)
+        ckpt = Checkpointer(self.run_dir / run_folder.CHECKPOINTS,
+                            max_to_keep=cfg.train.keep_checkpoints)
         start = ckpt.latest_step() or 0
         history: list = []  # per chunk: the evaluation returns of every seed
         if start:
@@ -249,7 +220,7 @@ class Run:
         main = jax.process_index() == 0  # the process that writes logs (all write checkpoints)
         for d in seed_dirs if main else ():
             d.mkdir(parents=True, exist_ok=True)
-            self._truncate_metrics(d / "metrics.jsonl", start * epochs_per_chunk)
+            run_folder.truncate_metrics(d / run_folder.METRICS, start * epochs_per_chunk)
         writers = _tensorboard(seed_dirs) if main else []
         steps_per_epoch = cfg.train.num_envs * trainer.epoch_steps * cfg.env.action_repeat
         done_epochs = min(start * epochs_per_chunk, trainer.num_epochs)
@@ -292,11 +263,11 @@ class Run:
                 w.close()
         self._record_latents(state, main)
         if final is None:  # everything was done already: read back the last evaluation
-            final = [_last_eval(d / "metrics.jsonl") for d in seed_dirs]
+            final = [run_folder.last_eval(d / run_folder.METRICS) for d in seed_dirs]
         result = dict(final_eval_return=[float(x) for x in np.asarray(final)],
                       seeds=list(range(self.offset, self.offset + self.seeds)))
         if main:
-            (self.run_dir / "done.json").write_text(json.dumps(result))
+            run_folder.write_json(self.run_dir, run_folder.DONE, result)
         return result
 
     def _record_latents(self, state, main: bool) -> None:
@@ -321,7 +292,7 @@ class Run:
         per_chunk = self.config.train.eval_every
         k_epochs = next(iter(epochs.values())).shape[1]  # fewer in a last, partial chunk
         for s, d in enumerate(seed_dirs):
-            lines = []
+            records = []
             for e in range(k_epochs):
                 epoch = c * per_chunk + e + 1
                 rec = {"epoch": epoch, "chunk": c + 1}
@@ -333,14 +304,13 @@ class Run:
                     rec[k] = _py(v[s]) if last else None
                 if last:
                     rec["chunk_seconds"] = seconds
-                lines.append(json.dumps(rec))
+                records.append(rec)
                 if writers:
                     step = int(rec["env_steps"])
                     for k, v in rec.items():
                         if isinstance(v, float):
                             writers[s].add_scalar(k, v, step)
-            with open(d / "metrics.jsonl", "a") as f:
-                f.write("".join(ln + "\n" for ln in lines))
+            run_folder.append_metrics(d / run_folder.METRICS, records)
         for w in writers:
             w.flush()
 
@@ -348,19 +318,6 @@ class Run:
 def _py(x):
     x = np.asarray(x)
     return int(x) if np.issubdtype(x.dtype, np.integer) else float(x)
-
-
-def _last_eval(path: Path) -> float:
-    value = math.nan
-    if path.exists():
-        for ln in path.read_text().splitlines():
-            try:
-                rec = json.loads(ln)
-            except json.JSONDecodeError:
-                break
-            if rec.get("eval_return") is not None:
-                value = rec["eval_return"]
-    return value
 
 
 def _tensorboard(seed_dirs):

@@ -1,8 +1,9 @@
 """The end-to-end jitted trainer: Algorithm 1 of the paper (Appendix B.2), on the accelerator.
 
-``make_train(config)`` returns a pure ``train(key) -> (TrainState, metrics)`` that can be jitted and
-vmapped over seeds; :class:`Trainer` exposes its pieces, which the host loop
-(:mod:`hip_jax.training.runner`) drives chunk by chunk. Budget and train ratio are counted in
+:class:`Trainer` builds the environment and agent of a :class:`~hip_jax.config.Config` and
+exposes the pure pieces of the algorithm (``init``, ``epoch``, ``chunk``, ``evaluate``), each
+jit- and vmap-able over seeds; the host loop (:mod:`hip_jax.training.runner`) drives them chunk
+by chunk. Budget and train ratio are counted in
 environment steps, as Dreamer v1 counts them:
 
 1. **Prefill** (line 1): ``seed_steps`` environment steps of uniformly random actions fill the
@@ -42,7 +43,11 @@ from hip_jax.config import Config
 from hip_jax.envs.base import State
 from hip_jax.envs.batching import flat_vmap
 from hip_jax.envs.wrappers import BatchedEnv
-from hip_jax.model.agent import Agent, AgentState, PolicyState
+from hip_jax.model import policy
+from hip_jax.model.agent import Agent, AgentState
+from hip_jax.model.policy import PolicyState
+from hip_jax.model.update import update_step
+from hip_jax.pytree import all_finite
 from hip_jax.training import replay
 from hip_jax.training.diagnostics import evaluation_metrics
 
@@ -69,12 +74,6 @@ class TrainState:
     key: jax.Array
     epoch: jax.Array  # int32: epochs done
     env_steps: jax.Array  # int32: environment steps taken (action repeat included)
-
-
-def _finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
-              if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
 class Trainer:
@@ -141,7 +140,7 @@ class Trainer:
         n = buffer.num_envs
         env = self._reset(jax.random.split(key, n))
         buffer = replay.begin(buffer, self._first(env), jnp.ones((n,), bool))
-        return buffer, Collector(env, self.agent.init_policy_state(n), jnp.zeros((n,)),
+        return buffer, Collector(env, policy.init_policy_state(self.agent, n), jnp.zeros((n,)),
                                  jnp.zeros((n,), jnp.int32))
 
     def collect(self, agent_state: AgentState | None, buffer: replay.Buffer,
@@ -167,8 +166,8 @@ class Trainer:
             if mode == "random":
                 action = random_action
             else:
-                ps, action = agent.act(agent_state, ps, env.obs, env.info["task"], act_key,
-                                       "explore")
+                ps, action = policy.act(agent, agent_state, ps, env.obs, env.info["task"],
+                                        act_key, "explore")
                 if warmup:
                     action = jnp.where((col.length < warmup)[:, None], random_action, action)
                     ps = ps.replace(prev_action=action)
@@ -179,8 +178,8 @@ class Trainer:
                 obs=last_obs, action=action, reward=nxt.reward, terminal=nxt.done,
                 task=nxt.info["step_task"]))
             buffer = replay.begin(buffer, self._first(nxt), ended)
-            ps = agent.observe_transition(ps, env.obs, action, nxt.reward, last_obs)
-            ps = agent.reset_policy_state(ps, ended)
+            ps = policy.observe_transition(ps, env.obs, action, nxt.reward, last_obs)
+            ps = policy.reset_policy_state(agent, ps, ended)
             ret, length = col.ret + nxt.reward, col.length + 1
             stats = (ended.sum(), jnp.sum(jnp.where(ended, ret, 0.0)),
                      jnp.sum(jnp.where(ended, length, 0)))
@@ -217,7 +216,7 @@ class Trainer:
         agent, a_size = self.agent, self.env.action_size
         reset_key, loop_key = jax.random.split(key)
         env = self._reset(jax.random.split(reset_key, num))
-        ps = agent.init_policy_state(num)
+        ps = policy.init_policy_state(agent, num)
         steps = self.episode_steps
 
         def step(carry, x):
@@ -229,19 +228,19 @@ class Trainer:
             if mode == "random":
                 action = jax.random.uniform(rand_key, (num, a_size), minval=-1.0, maxval=1.0)
             else:
-                ps, action, info = agent.act_with_info(agent_state, ps, env.obs,
-                                                       env.info["task"], act_key, mode)
+                ps, action, info = policy.act_with_info(agent, agent_state, ps, env.obs,
+                                                        env.info["task"], act_key, mode)
                 if trace:
                     post = info["post"]
-                    record = dict(reward_pred=agent.predict_reward(agent_state, post,
-                                                                   info["task_input"]),
+                    record = dict(reward_pred=policy.predict_reward(agent, agent_state, post,
+                                                                    info["task_input"]),
                                   deter=post.deter, stoch=post.stoch, task=env.info["task"])
                     if info["task_input"] is not None:
                         record["task_input"] = info["task_input"]
                     if "task_var" in info:
                         record["task_var"] = info["task_var"]
             nxt = self._step_frozen(env, action)
-            ps = agent.observe_transition(ps, env.obs, action, nxt.reward, nxt.obs)
+            ps = policy.observe_transition(ps, env.obs, action, nxt.reward, nxt.obs)
             reward = nxt.reward * alive
             ended = (nxt.done > 0) | (nxt.truncated > 0) | (nxt.info["nan"] > 0)
             alive_next = alive * (1.0 - ended.astype(alive.dtype))
@@ -282,7 +281,7 @@ class Trainer:
         def update(agent_state, k):
             sample_key, step_key = jax.random.split(k)
             batch = replay.sample(ts.buffer, sample_key, a.batch_size, a.seq_len, a.context_size)
-            return self.agent.update(agent_state, batch, step_key)
+            return update_step(self.agent, agent_state, batch, step_key)
 
         n_updates = cfg.train.train_steps * cfg.train.num_envs
         agent_state, metrics = jax.lax.scan(update, ts.agent,
@@ -298,7 +297,7 @@ class Trainer:
             train_return=stats["ret"] / done,
             episode_length=stats["length"].astype(jnp.float32) * r / done,
             replay_starts=replay.num_starts(buffer).astype(jnp.float32),
-            params_finite=_finite((agent_state.wm_params, agent_state.actor_params,
+            params_finite=all_finite((agent_state.wm_params, agent_state.actor_params,
                                    agent_state.critic_params)).astype(jnp.float32))
         ts = TrainState(agent_state, buffer, col, key, ts.epoch + 1, env_steps)
         return ts, metrics
@@ -352,19 +351,3 @@ class Trainer:
         evaluation = self.evaluate(ts, eval_key)
         return ts, {"epochs": metrics, "eval": evaluation}
 
-
-def make_train(config: Config):
-    """``train(key) -> (TrainState, metrics)``: the whole run as one pure function.
-
-    ``metrics["epochs"]`` has leading axes ``[chunks, eval_every]`` (epochs past the budget are
-    zeros); ``metrics["eval"]`` ``[chunks]``. Jit it, and vmap it over seeds:
-    ``jax.jit(jax.vmap(train))(keys)``.
-    """
-    trainer = Trainer(config)
-    active = jnp.stack([trainer.active_epochs(c) for c in range(trainer.num_chunks)])
-
-    def train(key: jax.Array):
-        ts = trainer.init(key)
-        return jax.lax.scan(trainer.chunk, ts, active)
-
-    return train

@@ -23,9 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from hip_jax.checks import check_int
 from hip_jax.envs import solver
 from hip_jax.envs.base import State
-from hip_jax.envs.dmc import domains as dmc_domains
+from hip_jax.envs.dmc import domains
 from hip_jax.envs.dmc.tasks import BENCHMARKS, PREFIX, TASKS
 
 EPISODE_LENGTH = 1000
@@ -63,15 +64,12 @@ class DMCEnv:
             )
         if len(set(tasks)) != len(tasks):
             raise ValueError(f"repeated task in {tasks!r}; each task may appear once")
-        if isinstance(episode_length, bool) or not isinstance(episode_length, (int, np.integer)):
-            raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
-        if episode_length < 1:
-            raise ValueError(f"episode_length must be a positive int, got {episode_length!r}")
+        check_int("episode_length", episode_length)
         solver.check(solver_iterations, ls_iterations, eulerdamp)
         specs = [TASKS[domain][t] for t in tasks]
         scale = np.array([s.action_scale for s in specs], np.float32)
         self.domain, self.tasks = domain, tasks
-        self._dm = dmc_domains.build(
+        self._dm = domains.build(
             domain, tdmpc2=any(s.source == "tdmpc2" for s in specs), ctrl_scale=float(scale.max()),
             solver_iterations=solver_iterations, ls_iterations=ls_iterations, eulerdamp=eulerdamp,
         )
@@ -106,7 +104,7 @@ class DMCEnv:
         task = jnp.clip(jnp.asarray(task, jnp.int32), 0, len(self.tasks) - 1)
         k_init, k_env = jax.random.split(key)
         p_in = jnp.asarray(self._p_in_target)[task]
-        data = dmc_domains.init(self._dm, k_init, self._template, p_in)
+        data = domains.init(self._dm, k_init, self._template, p_in)
         zero = jnp.zeros((), jnp.float32)
         return State(
             data=data,
@@ -132,7 +130,7 @@ class DMCEnv:
         ctrl = jnp.clip(action, -1.0, 1.0).astype(state.data.ctrl.dtype) * scale
         data = state.data.replace(ctrl=ctrl)
         data = jax.lax.fori_loop(0, self.n_sub_steps, lambda _, d: mjx.step(self.model, d), data)
-        data = dmc_domains.refresh(self._dm, data)
+        data = domains.refresh(self._dm, data)
         obs, reward = self.observation(data), self.reward(data, task)
         bad = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
         bad = bad | ~jnp.all(jnp.isfinite(obs)) | ~jnp.isfinite(reward)
@@ -149,11 +147,11 @@ class DMCEnv:
 
     def observation(self, data) -> jax.Array:
         """dm_control's flattened observation at ``data`` (positions must be current)."""
-        return dmc_domains.observation(self._dm, data)
+        return domains.observation(self._dm, data)
 
     def features(self, data) -> dict:
         """The physics quantities the rewards read, at ``data``."""
-        return dmc_domains.features(self._dm, data)
+        return domains.features(self._dm, data)
 
     def reward(self, data, task) -> jax.Array:
         """The reward of task id ``task`` at ``data``: ``lax.switch`` over the task list."""
@@ -171,10 +169,10 @@ class DMCEnv:
     def data_at(self, qpos: jax.Array, qvel: jax.Array):
         """An ``mjx.Data`` at ``qpos``/``qvel`` with what observations and rewards read computed.
 
-        (Kinematics and subtree velocities, :func:`dmc_domains.refresh`; forces are not.)
+        (Kinematics and subtree velocities, :func:`domains.refresh`; forces are not.)
         """
         data = self._template.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel))
-        return dmc_domains.refresh(self._dm, data)
+        return domains.refresh(self._dm, data)
 
     def _oracle(self, task) -> jax.Array:
         if self.task_size == 0:

@@ -1,4 +1,6 @@
-"""The end-to-end trainer and its host loop (issues 4 and 5), on the ``tiny`` preset.
+"""The host loop (hip_jax.training.runner) end to end, on the ``tiny`` preset: runs of every
+agent, logs, determinism, resume, the run folder's checks, non-finite stops, sweeps, a killed
+run.
 
 Every run here uses the same small shapes (pendulum_2: the DMC pendulum with two skills, so the
 oracle has a task vector; 2 seeds vmapped), so the compiled programs are shared between tests and,
@@ -14,22 +16,19 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
 from hip_jax import experiments
+from hip_jax import run as run_command
+from hip_jax.training.run_folder import read_metrics
 from hip_jax.training.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys
 from hip_jax.training.trainer import Trainer
 
 EXP = "pendulum_2"
 SEEDS = 2
-
-
-def read(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +55,7 @@ def test_every_agent_trains_and_logs_finite_metrics(runs, agent):
     seed_steps = t.num_envs * trainer.prefill_steps * r
     assert (per_epoch, seed_steps) == (80, 80) and seed_steps + 5 * per_epoch == t.env_steps
     assert len(result["final_eval_return"]) == SEEDS
-    logs = [read(folder / f"seed_{s}" / "metrics.jsonl") for s in range(SEEDS)]
+    logs = [read_metrics(folder / f"seed_{s}" / "metrics.jsonl") for s in range(SEEDS)]
     for log in logs:
         assert [r["epoch"] for r in log] == [1, 2, 3, 4, 5]
         assert [r["env_steps"] for r in log] == [seed_steps + per_epoch * (e + 1)
@@ -81,8 +80,8 @@ def test_every_agent_trains_and_logs_finite_metrics(runs, agent):
 
 def test_task_inputs_per_agent(runs):
     """Only HiP-Dreamer logs statistics of an inferred l; all agents share one code path."""
-    hip = read(runs["hip"][0] / "seed_0" / "metrics.jsonl")[0]
-    vanilla = read(runs["vanilla"][0] / "seed_0" / "metrics.jsonl")[0]
+    hip = read_metrics(runs["hip"][0] / "seed_0" / "metrics.jsonl")[0]
+    vanilla = read_metrics(runs["vanilla"][0] / "seed_0" / "metrics.jsonl")[0]
     assert "task_std" in hip and "task_std" not in vanilla
 
 
@@ -90,8 +89,8 @@ def test_same_seed_same_run(runs, tmp_path):
     folder, _, config = runs["hip"]
     Run(config, SEEDS, tmp_path, progress=False).execute()
     for s in range(SEEDS):
-        a = read(folder / f"seed_{s}" / "metrics.jsonl")
-        b = read(tmp_path / f"seed_{s}" / "metrics.jsonl")
+        a = read_metrics(folder / f"seed_{s}" / "metrics.jsonl")
+        b = read_metrics(tmp_path / f"seed_{s}" / "metrics.jsonl")
         strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
         assert strip(a) == strip(b)
 
@@ -99,7 +98,7 @@ def test_same_seed_same_run(runs, tmp_path):
 def test_resume_gives_the_uninterrupted_metrics(runs, tmp_path):
     folder, _, config = runs["hip"]
     assert Run(config, SEEDS, tmp_path, progress=False).execute(max_chunks=2) is None
-    assert len(read(tmp_path / "seed_0" / "metrics.jsonl")) == 2 * config.train.eval_every
+    assert len(read_metrics(tmp_path / "seed_0" / "metrics.jsonl")) == 2 * config.train.eval_every
     # A later process starts from the checkpoint of chunk 2.
     run = Run(config, SEEDS, tmp_path, progress=False)
     result = run.execute()
@@ -113,8 +112,8 @@ def test_resume_gives_the_uninterrupted_metrics(runs, tmp_path):
     assert len(metadata["eval_history"]) == run.trainer.num_chunks
     strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
     for s in range(SEEDS):
-        assert strip(read(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
-            strip(read(folder / f"seed_{s}" / "metrics.jsonl"))
+        assert strip(read_metrics(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
+            strip(read_metrics(folder / f"seed_{s}" / "metrics.jsonl"))
 
 
 def test_a_finished_run_is_not_rerun(runs):
@@ -131,15 +130,16 @@ def test_run_folder_refuses_another_config(runs):
         Run(other, SEEDS, folder, progress=False).execute()
 
 
-def test_run_folder_of_the_old_format_is_refused(runs, tmp_path):
+def test_run_folder_of_the_old_format_is_refused(runs, tmp_path, capsys):
     _, _, config = runs["oracle"]
     (tmp_path / "config.json").write_text(json.dumps(
         {"config": json.loads(json.dumps(config.to_dict())), "seeds": SEEDS}))
     with pytest.raises(RunFolderError, match="older hip_jax .*format 1.* cannot be resumed"):
         Run(config, SEEDS, tmp_path, progress=False).execute()
-    proc = cli("hip_jax.run", "--exp", EXP, "--preset", "tiny", "--seeds", str(SEEDS),
-               "--out", str(tmp_path), "--no-progress")
-    assert proc.returncode == 2 and "older hip_jax" in proc.stderr, proc.stderr[-2000:]
+    with pytest.raises(SystemExit) as exit_:  # the command line: exit 2 with the message
+        run_command.main(["--exp", EXP, "--preset", "tiny", "--seeds", str(SEEDS),
+                          "--out", str(tmp_path), "--no-progress"])
+    assert exit_.value.code == 2 and "older hip_jax" in capsys.readouterr().err
 
 
 def test_nonfinite_detection_names_quantity_seed_and_epoch():
@@ -166,31 +166,6 @@ def cli(*args, env=None):
                           timeout=900, env={**os.environ, **(env or {})})
 
 
-@pytest.mark.parametrize("args, needle", [
-    (("hip_jax.run", "--exp", "hopper_mas_intra"), "hopper_mass_intra"),
-    (("hip_jax.run", "--exp", EXP, "--agent", "dreamer"), "vanilla"),
-    (("hip_jax.run", "--exp", EXP, "--preset", "huge"), "smoke"),
-    (("hip_jax.run", "--exp", EXP, "agent.model_l=1"), "model_lr"),
-    (("hip_jax.run", "--exp", EXP, "agent.horizon=-3"), "horizon"),
-    (("hip_jax.run", "--exp", EXP, "train.episode_length=5000"), "episode_length"),
-    (("hip_jax.run", "--exp", "hopper_mass_intra", "env.schedule=weekly"), "intra"),
-    (("hip_jax.sweep", "--exp", EXP, "--agents", "hip,ppo"), "oracle"),
-])
-def test_cli_rejects_bad_input_before_compiling(args, needle):
-    proc = cli(*args)
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert needle in proc.stderr
-
-
-def test_cli_lists_every_experiment():
-    proc = cli("hip_jax.run", "--list")
-    assert proc.returncode == 0
-    for name in ("hopper_mass_intra", "halfcheetah_target_velocity_inter",
-                 "walker2d_friction_inter", "cheetah_4", "halfcheetah_wind+target_velocity_inter"):
-        assert name in proc.stdout
-
-
 def test_sweep_writes_statistics_and_skips_finished_work(runs, tmp_path):
     args = ("hip_jax.sweep", "--exp", EXP, "--agents", "hip,vanilla", "--seeds", str(SEEDS),
             "--preset", "tiny", "--out", str(tmp_path), "--no-progress")
@@ -202,8 +177,8 @@ def test_sweep_writes_statistics_and_skips_finished_work(runs, tmp_path):
     assert len(rows) == 1 + 2 * SEEDS
     # The sweep's runs are the same programs as the runs above: same metrics.
     for agent in ("hip", "vanilla"):
-        assert read(tmp_path / agent / "seed_1" / "metrics.jsonl")[-1]["model_loss"] == \
-            read(runs[agent][0] / "seed_1" / "metrics.jsonl")[-1]["model_loss"]
+        assert read_metrics(tmp_path / agent / "seed_1" / "metrics.jsonl")[-1]["model_loss"] == \
+            read_metrics(runs[agent][0] / "seed_1" / "metrics.jsonl")[-1]["model_loss"]
     again = cli(*args)
     assert again.returncode == 0
     assert again.stdout.count("final evaluation return") == 2
@@ -232,22 +207,7 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(runs, tmp_path):
     assert json.loads((tmp_path / "done.json").read_text()) == result
     strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
     for s in range(SEEDS):
-        assert strip(read(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
-            strip(read(folder / f"seed_{s}" / "metrics.jsonl"))
+        assert strip(read_metrics(tmp_path / f"seed_{s}" / "metrics.jsonl")) == \
+            strip(read_metrics(folder / f"seed_{s}" / "metrics.jsonl"))
 
 
-@pytest.mark.parametrize("name, agent", [
-    ("hopper_mass_intra", "oracle"), ("halfcheetah_wind+target_velocity_inter", "oracle"),
-])
-def test_representative_experiments_trace_through_the_trainer(name, agent):
-    """Perturbed locomotion (a terminating robot with mass changes; a combination of a
-    dynamics and an objective change) traces through init and chunk with its oracle task
-    vector. The compiled representatives are pendulum_2 above (DMC multi-task) and HalfCheetah in
-    the learning test; every registry entry builds its config and env in test_experiments."""
-    trainer = Trainer(experiments.build(name, agent, "tiny"))
-    keys = seed_keys(2)
-    state = jax.eval_shape(jax.vmap(trainer.init), keys)
-    state, metrics = jax.eval_shape(jax.vmap(trainer.chunk), state)
-    assert metrics["eval"]["eval_return"].shape == (2,)
-    assert metrics["epochs"]["model_loss"].shape == (2, trainer.config.train.eval_every)
-    assert state.buffer.task.shape[-1] == trainer.env.task_size > 0
