@@ -121,7 +121,8 @@ def test_model_step_leaves_actor_and_critic_unchanged():
     agent = Agent(tiny(task_source="inferred"), OBS, A, K)
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(jax.random.PRNGKey(1), b=2, length=4)
-    new, (post, task), _ = jax.jit(agent.model_step)(state, batch, jax.random.PRNGKey(2))
+    step = jax.jit(functools.partial(update.model_step, agent))
+    new, (post, task), _ = step(state, batch, jax.random.PRNGKey(2))
     same = lambda a, b: all(np.array_equal(x, y) for x, y in
                             zip(leaves(a), leaves(b), strict=True))
     for name in ("actor_params", "critic_params", "target_params", "actor_opt", "critic_opt"):
@@ -201,7 +202,7 @@ def test_a_five_step_episode_feeds_no_padded_row_to_any_loss():
     key = jax.random.PRNGKey(2)
 
     @jax.jit
-    def losses(batch, noise_rows):
+    def all_losses(batch, noise_rows):
         wm_loss, (post, task, _) = losses.world_model_loss(agent, state.wm_params, batch, key)
         # garbage posteriors (imagination starts) at the chosen rows
         garbage = 3.0 * jax.random.normal(jax.random.PRNGKey(3), post.stoch.shape)
@@ -215,17 +216,17 @@ def test_a_five_step_episode_feeds_no_padded_row_to_any_loss():
                 new.actor_params, new.critic_params)
 
     pad = jnp.arange(cfg.seq_len) >= rows
-    base = losses(batch, jnp.zeros(cfg.seq_len, bool))
+    base = all_losses(batch, jnp.zeros(cfg.seq_len, bool))
     # garbage observations, rewards and states in the padded rows only
     junk = batch.replace(obs=jnp.where(pad[None, :, None], 7.0, batch.obs),
                          reward=jnp.where(pad[None], -9.0, batch.reward))
-    same = losses(junk, pad)
+    same = all_losses(junk, pad)
     for a, b in zip(jax.tree_util.tree_leaves(base), jax.tree_util.tree_leaves(same),
                     strict=True):
         np.testing.assert_array_equal(a, b)
     # the same garbage in the last valid row changes every loss
     last = jnp.arange(cfg.seq_len) == rows - 1
     junk_valid = batch.replace(obs=jnp.where(last[None, :, None], 7.0, batch.obs))
-    other = losses(junk_valid, last)
+    other = all_losses(junk_valid, last)
     for i in range(3):
         assert float(other[i]) != float(base[i])

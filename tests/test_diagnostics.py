@@ -3,7 +3,7 @@
 
 The R^2 and metric definitions are checked on planted data; one tiny HiP-Dreamer run (the
 trainer tests' shapes: pendulum_2, tiny preset, 2 seeds, so its programs are shared with
-tests/test_train.py through the persistent compilation cache) checks the logged metrics, the
+tests/test_runner.py through the persistent compilation cache) checks the logged metrics, the
 recorded latents and the ``python -m hip_jax.latents`` command line. Vanilla and oracle are
 only traced (``jax.eval_shape``), which compiles nothing.
 """

@@ -256,7 +256,7 @@ class TaskSpec:
 
     Attributes:
       reward: features dict -> float reward in [0, 1].
-      source: ``"dm_control"`` or ``"tdmpc2"`` (whose model changes then apply, see dmc_domains).
+      source: ``"dm_control"`` or ``"tdmpc2"`` (whose model changes then apply, see hip_jax.envs.dmc.domains).
       action_scale: multiplies the [-1, 1] action into ``ctrl`` (1 for every task here:
         TD-MPC2's stored walker model, ``tdmpc2/envs/tasks/walker.xml``, keeps dm_control's
         ``<motor ctrlrange="-1 1">`` and gears, so its tasks act with dm_control's torque).
