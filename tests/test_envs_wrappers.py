@@ -29,7 +29,7 @@ def test_bad_wrapper_arguments():
     env = envs.make("hopper")
     for kwargs in ({"num_envs": 0}, {"num_envs": 2.0}, {"num_envs": ()}, {"num_envs": (4, -1)},
                    {"num_envs": 4, "action_repeat": 0}, {"num_envs": 4, "auto_reset": "yes"}):
-        with pytest.raises(ValueError, match="expected"):
+        with pytest.raises(ValueError, match="is invalid: allowed"):
             envs.wrap(env, **kwargs)
     benv = envs.wrap(env, (2, 3), action_repeat=2)
     assert benv.batch_shape == (2, 3) and benv.num_envs == 6

@@ -66,11 +66,12 @@ class BatchedEnv:
     def __init__(self, env, num_envs, action_repeat: int = 1, auto_reset: bool = True):
         shape = (num_envs,) if not isinstance(num_envs, (tuple, list)) else tuple(num_envs)
         if not shape:
-            raise ValueError(f"num_envs={num_envs!r}: expected an int > 0 or a tuple of them")
+            raise ValueError(f"num_envs={num_envs!r} is invalid: allowed an integer >= 1 or a "
+                             "tuple of them")
         shape = tuple(check_int("num_envs", n) for n in shape)
         action_repeat = check_int("action_repeat", action_repeat)
         if not isinstance(auto_reset, bool):
-            raise ValueError(f"auto_reset={auto_reset!r}: expected True or False")
+            raise ValueError(f"auto_reset={auto_reset!r} is invalid: allowed True or False")
         self.env, self.batch_shape, self.num_envs = env, shape, math.prod(shape)
         self.action_repeat, self.auto_reset = action_repeat, auto_reset
         self.observation_size, self.action_size = env.observation_size, env.action_size
