@@ -18,7 +18,7 @@ from hip_jax import experiments
 from hip_jax.config import EnvConfig, TrainConfig
 from hip_jax.envs import locomotion
 from hip_jax.envs.perturbations import Perturbations, parse_config
-from hip_jax.train import Trainer
+from hip_jax.training.trainer import Trainer
 
 PAIR = "halfcheetah_target_velocity_pair_inter"
 

@@ -66,8 +66,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from hip_jax.checks import check_int
+from hip_jax.config import DEFAULT_PERIOD, SCHEDULES
+from hip_jax.pytree import tree_where
+
 FAMILIES = ("wind", "joint", "actuator", "mass", "friction", "target_velocity")
-SCHEDULES = ("none", "inter", "intra")
 DEFAULT_RANGES = {
     "wind": (-10.0, 10.0),
     "joint": (-20.0, 20.0),
@@ -86,7 +89,7 @@ class PerturbationConfig:
 
     families: tuple[str, ...] = ()
     schedule: str = "none"
-    period: int = 200
+    period: int = DEFAULT_PERIOD
     ranges: tuple[tuple[str, tuple[float, float]], ...] = ()
     mass_subset: str = "random"
     levels: int = 0
@@ -113,7 +116,7 @@ def _parse_range(name: str, value) -> tuple[float, float]:
     return low, high
 
 
-def parse_config(perturbations=(), schedule="none", period=200, levels=0,
+def parse_config(perturbations=(), schedule="none", period=DEFAULT_PERIOD, levels=0,
                  **options) -> PerturbationConfig:
     """Validates the perturbation arguments of ``make``; every error is a ``ValueError``.
 
@@ -139,8 +142,7 @@ def parse_config(perturbations=(), schedule="none", period=200, levels=0,
         raise ValueError(f"perturbation families {dup} are given more than once")
     if not isinstance(schedule, str) or schedule not in SCHEDULES:
         raise _bad("schedule", schedule, SCHEDULES)
-    if isinstance(period, bool) or not isinstance(period, (int, np.integer)) or period <= 0:
-        raise ValueError(f"period={period!r}: expected an int > 0 (environment steps)")
+    check_int("period", period)
     if schedule == "none" and perturbations:
         raise ValueError(
             f"perturbations {perturbations} need a schedule: pick schedule='inter' (new values "
@@ -161,14 +163,10 @@ def parse_config(perturbations=(), schedule="none", period=200, levels=0,
     subset = options.get("mass_subset", "random")
     if subset not in MASS_SUBSETS:
         raise _bad("mass_subset", subset, MASS_SUBSETS)
-    if (isinstance(levels, bool) or not isinstance(levels, (int, np.integer)) or levels < 0
-            or levels == 1):
-        raise ValueError(f"levels={levels!r}: expected 0 (continuous values) or an int >= 2")
+    check_int("levels", levels, 0, "0 (continuous values) or an integer >= 2")
+    if levels == 1:
+        raise ValueError("levels=1 is invalid: allowed 0 (continuous values) or an integer >= 2")
     return PerturbationConfig(families, schedule, int(period), ranges, subset, int(levels))
-
-
-def _tree_where(cond, new, old):
-    return jax.tree.map(lambda a, b: jnp.where(cond, a, b), new, old)
 
 
 class Perturbations:
@@ -346,7 +344,7 @@ class Perturbations:
             return params, key
         key, sub = jax.random.split(key)
         change = (step % self.config.period) == 0
-        return _tree_where(change, self.sample(sub), params), key
+        return tree_where(change, self.sample(sub), params), key
 
     # -- application ---------------------------------------------------------------------------
     def prepare(self, mx):

@@ -4,7 +4,7 @@ The paper's DMC multi-task benchmarks (Appendix C.2, Table "Multi-task benchmark
 pre-defined tasks of TD-MPC2 (Hansen et al. 2024, ``tdmpc2/envs/tasks/``) next to dm_control's own
 (Tassa et al. 2018). Every reward here is a pure function of a dict of *features*: the few physics
 quantities a reward reads (heights, speeds, ...), extracted from an ``mjx.Data`` by
-:mod:`hip_jax.envs.dmc_domains`. The formulas are written after the public definitions, not copied;
+:mod:`hip_jax.envs.dmc.domains`. The formulas are written after the public definitions, not copied;
 ``tests/test_dmc.py`` checks them against dm_control and against an independent float64 NumPy
 evaluation on dm_control's physics.
 
@@ -256,7 +256,8 @@ class TaskSpec:
 
     Attributes:
       reward: features dict -> float reward in [0, 1].
-      source: ``"dm_control"`` or ``"tdmpc2"`` (whose model changes then apply, see dmc_domains).
+      source: ``"dm_control"`` or ``"tdmpc2"`` (whose model changes then apply, see
+        hip_jax.envs.dmc.domains).
       action_scale: multiplies the [-1, 1] action into ``ctrl`` (1 for every task here:
         TD-MPC2's stored walker model, ``tdmpc2/envs/tasks/walker.xml``, keeps dm_control's
         ``<motor ctrlrange="-1 1">`` and gears, so its tasks act with dm_control's torque).

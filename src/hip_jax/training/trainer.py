@@ -1,9 +1,10 @@
 """The end-to-end jitted trainer: Algorithm 1 of the paper (Appendix B.2), on the accelerator.
 
-``make_train(config)`` returns a pure ``train(key) -> (TrainState, metrics)`` that can be jitted and
-vmapped over seeds; :class:`Trainer` exposes its pieces, which the host loop
-(:mod:`hip_jax.runner`) drives chunk by chunk. Budget and train ratio are counted in environment
-steps, as Dreamer v1 counts them:
+:class:`Trainer` builds the environment and agent of a :class:`~hip_jax.config.Config` and
+exposes the pure pieces of the algorithm (``init``, ``epoch``, ``chunk``, ``evaluate``), each
+jit- and vmap-able over seeds; the host loop (:mod:`hip_jax.training.runner`) drives them chunk
+by chunk. Budget and train ratio are counted in
+environment steps, as Dreamer v1 counts them:
 
 1. **Prefill** (line 1): ``seed_steps`` environment steps of uniformly random actions fill the
    replay; then every environment starts a fresh episode for the agent.
@@ -22,15 +23,15 @@ steps, as Dreamer v1 counts them:
    the first step (``l`` from the masked, at first empty, context: the prior), by default on a
    fixed set of episodes whose tasks cover the task space (``TrainConfig.eval_tasks``), next to
    the return of zero actions on the same episodes (``eval_return_still``). Besides the
-   return and length it reports the diagnostics of :mod:`hip_jax.diagnostics` (the reward
-   model's error on these episodes; for HiP-Dreamer how well ``l`` explains the true task,
+   return and length it reports the diagnostics of :mod:`hip_jax.training.diagnostics` (the
+   reward model's error on these episodes; for HiP-Dreamer how well ``l`` explains the true task,
    ``task_r2``, and the posterior variance of ``l`` over an episode), and at the end of a run
    :meth:`Trainer.record_latents` records the latent trajectories of such episodes.
 
 The run stops with the epoch that reaches ``env_steps``: :meth:`Trainer.chunk` takes a static-
 shape ``active`` mask over its epochs and skips the inactive ones under a ``lax.cond`` (the last
 chunk needs no program of its own). For the physics, seeds x environments run on one flat batch
-axis (:mod:`hip_jax.batching`).
+axis (:mod:`hip_jax.envs.batching`).
 """
 
 from __future__ import annotations
@@ -39,13 +40,18 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hip_jax import envs, replay
-from hip_jax.agent import Agent, AgentState, PolicyState
-from hip_jax.batching import flat_vmap
+from hip_jax import envs
 from hip_jax.config import Config
-from hip_jax.diagnostics import evaluation_metrics
 from hip_jax.envs.base import State
+from hip_jax.envs.batching import flat_vmap
 from hip_jax.envs.wrappers import BatchedEnv
+from hip_jax.model import policy
+from hip_jax.model.agent import Agent, AgentState
+from hip_jax.model.policy import PolicyState
+from hip_jax.model.update import update_step
+from hip_jax.pytree import all_finite
+from hip_jax.training import replay
+from hip_jax.training.diagnostics import evaluation_metrics
 
 MODES = ("random", "explore", "eval", "still")
 # The key of the fixed evaluation episodes (``TrainConfig.eval_tasks="fixed"``): the same for
@@ -73,12 +79,6 @@ class TrainState:
     key: jax.Array
     epoch: jax.Array  # int32: epochs done
     env_steps: jax.Array  # int32: environment steps taken (action repeat included)
-
-
-def _finite(tree) -> jax.Array:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
-              if jnp.issubdtype(x.dtype, jnp.inexact)]
-    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
 class Trainer:
@@ -148,7 +148,7 @@ class Trainer:
         n = buffer.num_envs
         env = self._reset(jax.random.split(key, n))
         buffer = replay.begin(buffer, self._first(env), jnp.ones((n,), bool))
-        return buffer, Collector(env, self.agent.init_policy_state(n), jnp.zeros((n,)),
+        return buffer, Collector(env, policy.init_policy_state(self.agent, n), jnp.zeros((n,)),
                                  jnp.zeros((n,), jnp.int32))
 
     def collect(self, agent_state: AgentState | None, buffer: replay.Buffer,
@@ -174,8 +174,8 @@ class Trainer:
             if mode == "random":
                 action = random_action
             else:
-                ps, action = agent.act(agent_state, ps, env.obs, env.info["task"], act_key,
-                                       "explore")
+                ps, action = policy.act(agent, agent_state, ps, env.obs, env.info["task"],
+                                        act_key, "explore")
                 if warmup:
                     action = jnp.where((col.length < warmup)[:, None], random_action, action)
                     ps = ps.replace(prev_action=action)
@@ -186,8 +186,8 @@ class Trainer:
                 obs=last_obs, action=action, reward=nxt.reward, terminal=nxt.done,
                 task=nxt.info["step_task"]))
             buffer = replay.begin(buffer, self._first(nxt), ended)
-            ps = agent.observe_transition(ps, env.obs, action, nxt.reward, last_obs)
-            ps = agent.reset_policy_state(ps, ended)
+            ps = policy.observe_transition(ps, env.obs, action, nxt.reward, last_obs)
+            ps = policy.reset_policy_state(agent, ps, ended)
             ret, length = col.ret + nxt.reward, col.length + 1
             stats = (ended.sum(), jnp.sum(jnp.where(ended, ret, 0.0)),
                      jnp.sum(jnp.where(ended, length, 0)))
@@ -230,7 +230,7 @@ class Trainer:
         ``task_var`` (the variance of p(l | C)). Row T, past every episode's end (one more
         step is run), holds the posterior of the final observations of the episodes that ran
         to the time limit, so the reward that arrives with them is predicted too
-        (:mod:`hip_jax.diagnostics`).
+        (:mod:`hip_jax.training.diagnostics`).
         """
         if mode not in MODES:
             raise ValueError(f"run_episodes: mode={mode!r} is invalid: allowed one of {MODES}")
@@ -240,7 +240,7 @@ class Trainer:
         agent, a_size = self.agent, self.env.action_size
         reset_key, loop_key = jax.random.split(key)
         env = self.evaluation_starts(reset_key, num, tasks)
-        ps = agent.init_policy_state(num)
+        ps = policy.init_policy_state(agent, num)
         steps = self.episode_steps
 
         def step(carry, x):
@@ -254,19 +254,19 @@ class Trainer:
             elif mode == "still":
                 action = jnp.zeros((num, a_size))
             else:
-                ps, action, info = agent.act_with_info(agent_state, ps, env.obs,
-                                                       env.info["task"], act_key, mode)
+                ps, action, info = policy.act_with_info(agent, agent_state, ps, env.obs,
+                                                        env.info["task"], act_key, mode)
                 if trace:
                     post = info["post"]
-                    record = dict(reward_pred=agent.predict_reward(agent_state, post,
-                                                                   info["task_input"]),
+                    record = dict(reward_pred=policy.predict_reward(agent, agent_state, post,
+                                                                    info["task_input"]),
                                   deter=post.deter, stoch=post.stoch, task=env.info["task"])
                     if info["task_input"] is not None:
                         record["task_input"] = info["task_input"]
                     if "task_var" in info:
                         record["task_var"] = info["task_var"]
             nxt = self._step_frozen(env, action)
-            ps = agent.observe_transition(ps, env.obs, action, nxt.reward, nxt.obs)
+            ps = policy.observe_transition(ps, env.obs, action, nxt.reward, nxt.obs)
             reward = nxt.reward * alive
             ended = (nxt.done > 0) | (nxt.truncated > 0) | (nxt.info["nan"] > 0)
             alive_next = alive * (1.0 - ended.astype(alive.dtype))
@@ -307,7 +307,7 @@ class Trainer:
         def update(agent_state, k):
             sample_key, step_key = jax.random.split(k)
             batch = replay.sample(ts.buffer, sample_key, a.batch_size, a.seq_len, a.context_size)
-            return self.agent.update(agent_state, batch, step_key)
+            return update_step(self.agent, agent_state, batch, step_key)
 
         n_updates = cfg.train.train_steps * cfg.train.num_envs
         agent_state, metrics = jax.lax.scan(update, ts.agent,
@@ -323,7 +323,7 @@ class Trainer:
             train_return=stats["ret"] / done,
             episode_length=stats["length"].astype(jnp.float32) * r / done,
             replay_starts=replay.num_starts(buffer).astype(jnp.float32),
-            params_finite=_finite((agent_state.wm_params, agent_state.actor_params,
+            params_finite=all_finite((agent_state.wm_params, agent_state.actor_params,
                                    agent_state.critic_params)).astype(jnp.float32))
         ts = TrainState(agent_state, buffer, col, key, ts.epoch + 1, env_steps)
         return ts, metrics
@@ -332,8 +332,9 @@ class Trainer:
         """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes
         (``TrainConfig.eval_tasks``), the return of zero actions on the same episodes
         (``eval_return_still``: standing still, the reference a curve is read against), and
-        the diagnostics of :func:`hip_jax.diagnostics.evaluation_metrics` (``eval_reward_mse``;
-        ``task_var_*`` and, with a task vector, ``task_r2`` for HiP-Dreamer)."""
+        the diagnostics of :func:`hip_jax.training.diagnostics.evaluation_metrics`
+        (``eval_reward_mse``; ``task_var_*`` and, with a task vector, ``task_r2`` for
+        HiP-Dreamer)."""
         t = self.config.train
         returns, lengths, record = self.run_episodes(ts.agent, key, t.eval_episodes, trace=True,
                                                      tasks=t.eval_tasks)
@@ -347,7 +348,7 @@ class Trainer:
 
     def record_latents(self, agent_state: AgentState, key: jax.Array) -> dict:
         """The latent trajectories of ``eval_episodes`` evaluation episodes (paper, Appendix
-        "Latent Space Visualizations"; :mod:`hip_jax.latents` draws them).
+        "Latent Space Visualizations"; :mod:`hip_jax.report.latents` draws them).
 
         Episode-major ``[eval_episodes, episode_steps, ...]``: ``valid`` (the step belongs to
         the episode), ``h`` (deter), ``s`` (stoch; ``concat(s, h)`` are the features the heads
@@ -383,19 +384,3 @@ class Trainer:
         evaluation = self.evaluate(ts, eval_key)
         return ts, {"epochs": metrics, "eval": evaluation}
 
-
-def make_train(config: Config):
-    """``train(key) -> (TrainState, metrics)``: the whole run as one pure function.
-
-    ``metrics["epochs"]`` has leading axes ``[chunks, eval_every]`` (epochs past the budget are
-    zeros); ``metrics["eval"]`` ``[chunks]``. Jit it, and vmap it over seeds:
-    ``jax.jit(jax.vmap(train))(keys)``.
-    """
-    trainer = Trainer(config)
-    active = jnp.stack([trainer.active_epochs(c) for c in range(trainer.num_chunks)])
-
-    def train(key: jax.Array):
-        ts = trainer.init(key)
-        return jax.lax.scan(trainer.chunk, ts, active)
-
-    return train

@@ -1,58 +1,51 @@
-"""Behaviour learning in imagination (paper section 3.3; Dreamer v1 section 3).
+"""The losses of the agent, as pure functions (paper Eq. 1 and Section 3.3; Dreamer v1 Eq. 6-8).
 
-From every posterior state of a batch (B * L starts) the actor pi(a | s, l) imagines H steps
-through the frozen world model with ``l`` fixed. Rewards come from the reward model, values from
-the target critic v'(s, l); the lambda-returns V_lambda (Dreamer v1 eq. 6) are computed
-backwards. The actor maximises the discount-weighted lambda-returns by analytic gradients through
-the dynamics; the critic v(s, l) regresses them (0.5 squared error, same weights); the target
-critic follows the critic softly (tau) or by a hard copy every K updates (Appendix B.3). The
-discount of each imagined step is the constant ``discount``, or with ``pcont=True`` (Dreamer v1's
-option) the continuation model's mean, so that predicted terminations end the returns.
-Actor and critic compute in ``cfg.compute_dtype`` (their outputs, and so the returns and the
-losses, are float32); ``cfg.unroll`` unrolls the imagination and lambda-return scans.
+- :func:`world_model_loss`: the negative ELBO of a replay batch (observation and reward
+  reconstruction, KL-balanced posterior-prior KL with free nats; :func:`hip_jax.model.rssm.
+  model_loss`), with the task input of each sequence chosen by :meth:`Agent.sequence_task`, so
+  the set encoder of HiP-Dreamer is trained through it;
+- :func:`actor_loss`: ``-mean(cumulative discount * V_lambda)`` of rollouts imagined from the
+  posterior states with ``l`` fixed (analytic gradients through the frozen world model);
+- :func:`value_loss`: the critic's 0.5 squared error to the same lambda-returns, same weights;
+- :func:`evaluate_model`: held-out prediction errors of the world model (no gradient).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from hip_jax.config import AgentConfig
-from hip_jax.networks import Actor, ScalarHead, compute_dtype, tanh_normal_sample
-from hip_jax.rssm import RSSMState, WorldModel, features, imagine
+from hip_jax.model.behavior import lambda_returns
+from hip_jax.model.networks import Actor, ScalarHead, tanh_normal_sample
+from hip_jax.model.rssm import RSSMState, WorldModel, features, imagine, model_loss
+
+if TYPE_CHECKING:
+    from hip_jax.model.agent import Agent
+    from hip_jax.training.replay import Batch
 
 sg = jax.lax.stop_gradient
 
 
-def lambda_returns(reward: jax.Array, value: jax.Array, discount: jax.Array,
-                   bootstrap: jax.Array, lambda_: float, unroll: int = 1) -> jax.Array:
-    """TD(lambda) returns, time-major ``[T, ...]`` (Dreamer v1 ``lambda_return``).
-
-    ``R_t = r_t + d_t * ((1 - lambda) * v_{t+1} + lambda * R_{t+1})`` with ``v_T = R_T =
-    bootstrap``; ``value[t]`` is v(s_t), ``discount[t]`` the discount from step t to t + 1.
-    ``unroll``: the ``lax.scan``'s unroll factor (same result).
-    """
-    next_value = jnp.concatenate([value[1:], bootstrap[None]], 0)
-    inputs = reward + discount * next_value * (1.0 - lambda_)
-
-    def step(agg, x):
-        inp, disc = x
-        agg = inp + disc * lambda_ * agg
-        return agg, agg
-
-    _, returns = jax.lax.scan(step, bootstrap, (inputs, discount), reverse=True, unroll=unroll)
-    return returns
+def world_model_loss(agent: Agent, wm_params, batch: Batch, key: jax.Array):
+    """Negative ELBO of the batch; aux: (posterior states, task input [B, L, T], metrics)."""
+    agent.check_batch(batch)
+    task_key, obs_key = jax.random.split(key)
+    task, stats = agent.sequence_task(wm_params, batch, task_key)
+    loss, aux = model_loss(agent.model, wm_params, batch.obs, batch.action, batch.reward,
+                           batch.mask, task, obs_key, batch.terminal)
+    return loss, (aux.post, task, {**aux.metrics, **stats})
 
 
-def make_actor(cfg: AgentConfig, action_size: int) -> Actor:
-    return Actor(action_size, cfg.actor_layers, cfg.units, cfg.actor_init_std,
-                 cfg.actor_mean_scale, cfg.actor_min_std, compute_dtype(cfg.compute_dtype))
-
-
-def make_critic(cfg: AgentConfig) -> ScalarHead:
-    return ScalarHead(cfg.value_layers, cfg.units, compute_dtype(cfg.compute_dtype))
+def evaluate_model(agent: Agent, wm_params, batch: Batch, key: jax.Array) -> dict:
+    """Held-out prediction errors of the filtered posteriors (``l`` = posterior mean)."""
+    task, _ = agent.sequence_task(wm_params, batch, None)
+    _, aux = model_loss(agent.model, wm_params, batch.obs, batch.action, batch.reward,
+                        batch.mask, task, key, batch.terminal)
+    m = aux.metrics
+    return dict(reward_mse=m["reward_mse"], obs_loss=m["obs_loss"], kl=m["kl"])
 
 
 class ActorAux(NamedTuple):
@@ -120,16 +113,3 @@ def value_loss(critic_params, aux: ActorAux, *, critic: ScalarHead) -> jax.Array
     """``mean(cumulative discount * 0.5 * (v(s, l) - sg(V_lambda))^2)``."""
     value = critic.apply(critic_params, aux.feat, aux.task)
     return jnp.mean(aux.weight * 0.5 * (value - sg(aux.returns)) ** 2)
-
-
-def update_target(target, online, count: jax.Array, cfg: AgentConfig):
-    """Target critic after ``count`` updates (count counts this one).
-
-    ``soft``: ``target <- tau * online + (1 - tau) * target`` every update. ``hard``: copy
-    ``online`` when ``count % target_period == 0``, else keep ``target``.
-    """
-    if cfg.target_update == "soft":
-        tau = cfg.target_tau
-        return jax.tree_util.tree_map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)
-    copy = count % cfg.target_period == 0
-    return jax.tree_util.tree_map(lambda t, o: jnp.where(copy, o, t), target, online)
