@@ -43,7 +43,9 @@ def smoke_run(exp: str, out: Path, overrides: list[str], agent: str = "hip",
 
     The seed-vmapped initialisation used to deadlock jaxlib's CPU thread pool now and then (two
     batched LAPACK QRs at once; fixed, NOTES.md): a run that makes no progress for 10 minutes is
-    killed and the test fails with that message instead of stalling the whole suite.
+    killed and the test fails with that message instead of stalling the whole suite. The first
+    record may take 20 minutes: it waits for the compilation of the run's programs, which on the
+    two CI cores shared by three test workers took 10 minutes once (2026-12-15).
     """
     args = [sys.executable, "-m", "hip_jax.run", "--exp", exp, "--agent", agent, "--preset",
             "smoke", "--seeds", str(seeds), "--out", str(out), "--no-progress", *overrides]
@@ -55,11 +57,12 @@ def smoke_run(exp: str, out: Path, overrides: list[str], agent: str = "hip",
         now = len(metrics.read_text().splitlines()) if metrics.exists() else 0
         if now != lines:
             last, lines = time.time(), now
-        if time.time() - last > 600:
+        patience = 600 if lines else 1200
+        if time.time() - last > patience:
             proc.kill()
             proc.wait()
-            pytest.fail(f"training hung: no progress for 10 minutes after {lines} epochs "
-                        "(a CPU thread-pool deadlock? see NOTES.md, 'The CPU hang')")
+            pytest.fail(f"training hung: no progress for {patience // 60} minutes after {lines} "
+                        "epochs (a CPU thread-pool deadlock? see NOTES.md, 'The CPU hang')")
     assert proc.returncode == 0, proc.stderr.read()[-3000:]
     logs = [run_folder.read_metrics(run_folder.metrics_path(out, s)) for s in range(seeds)]
     return dict(done=run_folder.read_json(out, run_folder.DONE), logs=logs)

@@ -52,7 +52,8 @@ def test_dmc_solver_options():
     ("eulerdamp", 1), ("eulerdamp", "no"), ("eulerdamp", None),
 ])
 def test_bad_solver_option_raises_naming_it(name, option, value):
-    with pytest.raises(ValueError, match=rf"^{option}={value!r}: expected"):
+    # the integer options in the one validator's wording (checks.check_int), eulerdamp its own
+    with pytest.raises(ValueError, match=rf"^{option}={value!r}(: expected| is invalid: allowed)"):
         envs.make(name, **{option: value})
 
 
