@@ -98,17 +98,18 @@ class BatchedEnv:
     def reset_keys(self, keys: jax.Array) -> State:
         """Resets one environment per key of ``keys`` ``[n]`` (any n: a flat batch), with the
         wrapper's ``info`` entries (``first`` 1, ``last_obs`` and ``step_task`` of the reset)."""
-        states = jax.vmap(self.env.reset)(keys)
-        first = jnp.ones_like(states.reward)
-        return self._with_info(states, last_obs=states.obs, first=first,
-                               step_task=states.info["task"])
+        return self._started(jax.vmap(self.env.reset)(keys))
 
     def reset_evaluation(self, keys: jax.Array, count: int) -> State:
         """:meth:`reset_keys` of a fixed evaluation set (``Env.reset_evaluation``): the flat
         batch ``keys [n]`` holds ``n / count`` copies of a set of ``count`` episodes, episode
         ``i`` of it at the positions ``i mod count``."""
         index = jnp.arange(keys.shape[0]) % count
-        states = jax.vmap(lambda k, i: self.env.reset_evaluation(k, i, count))(keys, index)
+        return self._started(
+            jax.vmap(lambda k, i: self.env.reset_evaluation(k, i, count))(keys, index))
+
+    def _started(self, states: State) -> State:
+        """Fresh episodes with the wrapper's ``info`` entries of a reset."""
         return self._with_info(states, last_obs=states.obs, first=jnp.ones_like(states.reward),
                                step_task=states.info["task"])
 

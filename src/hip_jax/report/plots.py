@@ -127,10 +127,11 @@ def _evals(records: Sequence[dict], key: str = "eval_return") -> dict[float, flo
 
 def _final(records: Sequence[dict], key: str) -> float | None:
     """``key`` at the last evaluation (None when that evaluation did not log it)."""
-    evals = _evals(records)
-    if not evals:
-        return None
-    return _evals(records, key).get(max(evals))
+    last = None
+    for r in records:  # the last record that evaluated
+        if _number(r.get("eval_return")) is not None:
+            last = r
+    return None if last is None else _number(last.get(key))
 
 
 def still_reference(runs: Sequence[AgentRuns]) -> float | None:
