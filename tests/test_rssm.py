@@ -107,12 +107,18 @@ def test_imagine_keeps_the_task_fixed(setup):
     start = jax.tree_util.tree_map(lambda x: x[:, -1], post)
 
     def policy(feat, tsk, k):
-        return jnp.tanh(feat[..., :A] + tsk[..., :A] + jax.random.normal(k, feat.shape[:-1] +
-                                                                          (A,)))
+        raw = feat[..., :A] + tsk[..., :A] + jax.random.normal(k, feat.shape[:-1] + (A,))
+        return jnp.tanh(raw), raw
 
     traj = imagine(model, params, start, task[:, 0], policy, jax.random.PRNGKey(2), 4)
     assert traj.states.deter.shape == (4, B, cfg.deter_size)
     assert traj.actions.shape == (4, B, A)
+    np.testing.assert_allclose(traj.actions, jnp.tanh(traj.raw), rtol=1e-6)
+    # a perturbation of the actions moves the rollout, and its gradient reaches the actions
+    delta = jnp.zeros((4, B, A)).at[0].set(0.5)
+    moved = imagine(model, params, start, task[:, 0], policy, jax.random.PRNGKey(2), 4, delta)
+    np.testing.assert_allclose(moved.actions[0], traj.actions[0] + 0.5, rtol=1e-6)
+    assert not np.allclose(moved.states.deter[0], traj.states.deter[0])
     np.testing.assert_array_equal(traj.tasks, jnp.broadcast_to(task[:, 0], (4, B, T)))
     assert not np.allclose(traj.states.deter[0], traj.states.deter[-1])
 

@@ -72,6 +72,18 @@ def test_every_agent_trains_and_logs_finite_metrics(runs, agent):
         assert {"model_loss", "actor_loss", "value_loss", "kl", "train_return",
                 "eval_length"} <= set(log[0])
         assert log[1]["eval_length"] == 40.0
+        # the actor's diagnostics every epoch (the saturated-pose trap, issue 18)
+        assert {"imag_action_abs", "imag_action_sat", "actor_std", "imag_grad_reward",
+                "imag_grad_value", "imag_outward", "imag_outward_value"} <= set(log[0])
+        assert all(0.0 <= rec["imag_action_sat"] <= 1.0 for rec in log)
+        # the return per task level: the 2 fixed evaluation episodes play swingup, then spin
+        ev = log[1]
+        assert [k for k in ev if k.startswith("eval_return[")] == [
+            "eval_return[swingup]", "eval_return[spin]"]
+        np.testing.assert_allclose(
+            (ev["eval_return[swingup]"] + ev["eval_return[spin]"]) / 2, ev["eval_return"],
+            rtol=1e-5, atol=1e-4)
+        assert ev["eval_return_still[spin]"] is not None and 0 <= ev["eval_action_abs"] <= 1
     # Different seeds, different runs.
     assert [r["model_loss"] for r in logs[0]] != [r["model_loss"] for r in logs[1]]
     assert (folder / "config.json").exists() and (folder / "done.json").exists()

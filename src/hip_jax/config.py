@@ -24,6 +24,9 @@ TASK_SOURCES = ("inferred", "none", "oracle")
 CONTEXT_PADDINGS = ("mask", "zeros")
 TARGET_UPDATES = ("soft", "hard")
 COMPUTE_DTYPES = ("float32", "bfloat16")
+ACTOR_DISTS = ("tanh_normal", "trunc_normal", "bounded_normal")  # hip_jax.model.action_dist
+ACTOR_GRADS = ("dynamics", "reinforce", "both")
+RETURN_NORMS = ("none", "percentile")
 
 
 def _fail(name: str, value: Any, allowed: str) -> None:
@@ -61,6 +64,27 @@ class AgentConfig:
     imagined steps; the critic target network is updated softly with ``target_tau`` every update
     (``target_update="soft"``) or copied every ``target_period`` updates (``"hard"``).
     Acting: Gaussian exploration noise of std ``expl_noise``, actions clipped to [-1, 1].
+
+    Behaviour-learning options of the later Dreamers (:mod:`hip_jax.model.losses`,
+    :mod:`hip_jax.model.action_dist`; every default is Dreamer v1's, the paper's):
+      behavior: the named bundle of these options the config started from (``BEHAVIORS``;
+        setting it, as an override or in a registry entry, sets the bundle's fields; later
+        overrides win); ``"dreamerv1"`` is the paper's.
+      actor_dist: ``"tanh_normal"`` (Dreamer v1), ``"trunc_normal"`` (DreamerV2, std in
+        (0.1, 2.1)) or ``"bounded_normal"`` (DreamerV3, std in (0.1, 1)).
+      actor_entropy: weight of the policy's entropy in the actor objective (Dreamer v1: 0;
+        DreamerV2 ``actor_ent`` 1e-4 on DMC, DreamerV3 ``actent`` 3e-4).
+      actor_grad: ``"dynamics"`` (analytic gradients of the lambda-returns through the world
+        model, Dreamer v1), ``"reinforce"`` (score function with the target critic as baseline,
+        DreamerV2 ``actor_grad: reinforce``, DreamerV3) or ``"both"``: ``actor_grad_mix`` times
+        the dynamics objective plus ``1 - actor_grad_mix`` times REINFORCE (DreamerV2
+        ``actor_grad_mix: 0.1``).
+      return_norm: ``"none"`` or ``"percentile"``: the actor's returns (and advantages) are
+        divided by ``max(1, S)``, S an EMA (decay ``return_norm_decay``, DreamerV3's rate 0.01)
+        of the 95th minus the 5th percentile of the imagined lambda-returns (DreamerV3
+        ``retnorm: {impl: perc, rate: 0.01, limit: 1.0, perclo: 5, perchi: 95}``).
+      reward_action: the reward head reads the action that led to the state too,
+        p(r_t | s_t, a_{t-1}, l), so that an action cost is a direct input (not in any Dreamer).
 
     Termination (Dreamer v1's ``pcont`` option, off by default as in Dreamer v1 and the paper):
     ``pcont=True`` adds a continuation head p(gamma_t | s_t, l) (a Bernoulli of ``pcont_layers``
@@ -126,6 +150,15 @@ class AgentConfig:
     target_tau: float = 0.05
     target_period: int = 100
     expl_noise: float = 0.3
+    # Behaviour-learning options (defaults: Dreamer v1).
+    behavior: str = "dreamerv1"
+    actor_dist: str = "tanh_normal"
+    actor_entropy: float = 0.0
+    actor_grad: str = "dynamics"
+    actor_grad_mix: float = 0.1
+    return_norm: str = "none"
+    return_norm_decay: float = 0.99
+    reward_action: bool = False
     # Termination (Dreamer v1 ``pcont``).
     pcont: bool = False
     pcont_scale: float = 10.0
@@ -146,6 +179,10 @@ class AgentConfig:
             _fail("target_update", self.target_update, f"one of {TARGET_UPDATES}")
         if self.compute_dtype not in COMPUTE_DTYPES:
             _fail("compute_dtype", self.compute_dtype, f"one of {COMPUTE_DTYPES}")
+        for name, allowed in (("behavior", tuple(BEHAVIORS)), ("actor_dist", ACTOR_DISTS),
+                              ("actor_grad", ACTOR_GRADS), ("return_norm", RETURN_NORMS)):
+            if getattr(self, name) not in allowed:
+                _fail(name, getattr(self, name), f"one of {allowed}")
         positive_ints = (
             "latent_task_size", "set_encoder_units", "context_size", "deter_size", "stoch_size",
             "hidden_size", "encoder_units", "decoder_units", "units", "horizon",
@@ -153,8 +190,9 @@ class AgentConfig:
         )
         for name in positive_ints:
             _int(self, name, 1)
-        if not isinstance(self.pcont, bool):
-            _fail("pcont", self.pcont, "true or false")
+        for name in ("pcont", "reward_action"):
+            if not isinstance(getattr(self, name), bool):
+                _fail(name, getattr(self, name), "true or false")
         for name in ("encoder_layers", "decoder_layers", "reward_layers", "value_layers",
                      "actor_layers", "pcont_layers"):
             _int(self, name, 0)
@@ -167,7 +205,7 @@ class AgentConfig:
             if not _is_real(value) or not value > 0:
                 _fail(name, value, "a finite number > 0")
         non_negative = ("free_nats", "kl_scale", "reward_loss_scale", "expl_noise",
-                        "pcont_scale")
+                        "pcont_scale", "actor_entropy")
         for name in non_negative:
             value = getattr(self, name)
             if not _is_real(value) or not value >= 0:
@@ -178,7 +216,9 @@ class AgentConfig:
             value = getattr(self, name)
             if not _is_real(value) or not 0 < value <= 1:
                 _fail(name, value, "a number in (0, 1]")
-        for name in ("kl_balance", "lambda_"):
+        if not _is_real(self.return_norm_decay) or not 0 <= self.return_norm_decay < 1:
+            _fail("return_norm_decay", self.return_norm_decay, "a number in [0, 1)")
+        for name in ("kl_balance", "lambda_", "actor_grad_mix"):
             value = getattr(self, name)
             if not _is_real(value) or not 0 <= value <= 1:
                 _fail(name, value, "a number in [0, 1]")
@@ -196,7 +236,16 @@ class AgentConfig:
         bad = sorted(set(overrides) - fields)
         if bad:
             raise ValueError(f"unknown AgentConfig field(s) {bad}: allowed {sorted(fields)}")
-        return AgentConfig(**{**PRESETS[name], **overrides})
+        bundle = behavior_fields(overrides.get("behavior", PRESETS[name].get("behavior",
+                                                                            "dreamerv1")))
+        return AgentConfig(**{**PRESETS[name], **bundle, **overrides})
+
+
+def behavior_fields(name: Any) -> dict[str, Any]:
+    """The fields that the behaviour bundle ``name`` sets (``BEHAVIORS``), its name included."""
+    if not isinstance(name, str) or name not in BEHAVIORS:
+        _fail("behavior", name, f"one of {tuple(BEHAVIORS)}")
+    return {**BEHAVIORS[name], "behavior": name}
 
 
 def _int(config: Any, name: str, low: int, allowed: str | None = None) -> None:
@@ -209,6 +258,21 @@ def _is_real(value: Any) -> bool:
     return (isinstance(value, (int, float)) and not isinstance(value, bool)
             and value == value and abs(value) != float("inf"))
 
+
+# Named bundles of the behaviour-learning options (``AgentConfig.behavior``). "dreamerv1" is the
+# paper's behaviour (every option at its default).
+BEHAVIORS: dict[str, dict[str, Any]] = {
+    "dreamerv1": dict(actor_dist="tanh_normal", actor_entropy=0.0, actor_grad="dynamics",
+                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
+    # DreamerV2's continuous-control actor (configs.yaml: actor dist auto -> trunc_normal,
+    # actor_grad auto -> dynamics, dmc_proprio actor_ent 1e-4)
+    "dreamerv2": dict(actor_dist="trunc_normal", actor_entropy=1e-4, actor_grad="dynamics",
+                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
+    # DreamerV3's actor (configs.yaml: policy_dist_cont bounded_normal, imag_loss actent 3e-4,
+    # retnorm perc 5/95 rate 0.01, ac_grads False: REINFORCE)
+    "dreamerv3": dict(actor_dist="bounded_normal", actor_entropy=3e-4, actor_grad="reinforce",
+                      actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
+}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},

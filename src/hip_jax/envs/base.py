@@ -68,3 +68,9 @@ class Env(Protocol):
         ...
 
     def step(self, state: State, action: jax.Array) -> State: ...
+
+    def task_label(self, task) -> str | None:
+        """A short name of the task level of the oracle task vector ``task`` (NumPy, host
+        side) that the returns are reported by (``"target_velocity=2"``, a DMC skill's name),
+        or None where tasks have no such levels (continuous dynamics changes)."""
+        ...

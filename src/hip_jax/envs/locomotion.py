@@ -61,6 +61,7 @@ import warnings
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 from hip_jax.checks import check_int
@@ -166,6 +167,22 @@ class LocomotionEnv:
         self.task_size = self.perturbations.task_size
         self.episode_length = int(episode_length)
         self.dt = float(m.opt.timestep) * self.spec.frame_skip
+
+    def task_label(self, task) -> str | None:
+        """``"target_velocity=2"``, ``"actuator=3"`` (the deactivated one), joined by ``", "``
+        for both; None without either family (the other families vary continuously)."""
+        task = np.asarray(task, np.float64)
+        parts = []
+        for family in ("target_velocity", "actuator"):
+            where = self.perturbations.task_slices.get(family)
+            if where is None or task.size == 0:
+                continue
+            value = task[where]
+            if family == "target_velocity":
+                parts.append(f"target_velocity={float(np.round(value[0], 3)):g}")
+            else:
+                parts.append(f"actuator={int(np.argmax(value))}")
+        return ", ".join(parts) or None
 
     def __repr__(self) -> str:
         c, o = self.config, self.mj_model.opt

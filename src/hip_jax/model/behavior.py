@@ -46,7 +46,8 @@ def lambda_returns(reward: jax.Array, value: jax.Array, discount: jax.Array,
 
 def make_actor(cfg: AgentConfig, action_size: int) -> Actor:
     return Actor(action_size, cfg.actor_layers, cfg.units, cfg.actor_init_std,
-                 cfg.actor_mean_scale, cfg.actor_min_std, compute_dtype(cfg.compute_dtype))
+                 cfg.actor_mean_scale, cfg.actor_min_std, compute_dtype(cfg.compute_dtype),
+                 cfg.actor_dist)
 
 
 def make_critic(cfg: AgentConfig) -> ScalarHead:

@@ -18,9 +18,10 @@ import jax
 import jax.numpy as jnp
 
 from hip_jax.config import AgentConfig
+from hip_jax.model import action_dist
 from hip_jax.model.behavior import lambda_returns
-from hip_jax.model.networks import Actor, ScalarHead, tanh_normal_sample
-from hip_jax.model.rssm import RSSMState, WorldModel, features, imagine, model_loss
+from hip_jax.model.networks import Actor, ScalarHead
+from hip_jax.model.rssm import Imagined, RSSMState, WorldModel, features, imagine, model_loss
 
 if TYPE_CHECKING:
     from hip_jax.model.agent import Agent
@@ -49,39 +50,58 @@ def evaluate_model(agent: Agent, wm_params, batch: Batch, key: jax.Array) -> dic
 
 
 class ActorAux(NamedTuple):
-    """What the critic update needs from the actor's rollout (all without gradient)."""
+    """What the critic update needs from the actor's rollout (all without gradient), and the
+    return-normalisation state after this update."""
 
     feat: jax.Array  # [H - 1, N, F] imagined features the returns belong to
     task: jax.Array | None  # [H - 1, N, T] task input at those steps
     returns: jax.Array  # [H - 1, N]
     weight: jax.Array  # [H - 1, N] cumulative discount times the start's mask, normalised
     metrics: dict
+    norm: dict  # AgentState.norm after this update ({} without return normalisation)
 
 
-def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
-               task: jax.Array | None, key: jax.Array, *, cfg: AgentConfig,
-               model: WorldModel, actor: Actor, critic: ScalarHead,
-               start_mask: jax.Array | None = None,
-               ) -> tuple[jax.Array, ActorAux]:
-    """``-mean(cumulative discount * V_lambda)`` over an imagined rollout.
+class Rollout(NamedTuple):
+    """An imagined rollout and its lambda-returns (:func:`imagined_returns`)."""
 
-    World-model and target-critic parameters, the start states and ``l`` are stop-gradient: only
-    ``actor_params`` receive gradient (the world model, set encoder included, is frozen during
-    behaviour learning). ``start`` and ``task`` are flat ``[N, ...]``. ``start_mask`` ``[N]``
-    (default all ones): the mean runs over the starts where it is 1 only, so padded rows of
-    short episodes neither start a rollout that counts nor enter the critic's loss.
+    traj: Imagined
+    feat: jax.Array  # [H, N, F]
+    reward: jax.Array  # [H, N]
+    value: jax.Array  # [H, N] target critic
+    pcont: jax.Array  # [H, N] discount of each step
+    returns: jax.Array  # [H - 1, N]
+    weight: jax.Array  # [H - 1, N] stop-gradient cumulative discount times the start's share
+    share: jax.Array  # [N] start mask scaled so that its mean is 1
+
+
+def imagined_returns(actor_params, wm_params, target_params, start: RSSMState,
+                     task: jax.Array | None, key: jax.Array, *, cfg: AgentConfig,
+                     model: WorldModel, actor: Actor, critic: ScalarHead,
+                     start_mask: jax.Array | None = None, delta: jax.Array | None = None,
+                     split: jax.Array | None = None) -> Rollout:
+    """Imagine ``cfg.horizon`` steps from ``start`` with the actor and compute V_lambda.
+
+    Only ``actor_params`` can receive gradient (through the sampled actions and the frozen
+    dynamics). ``delta`` ``[H, N, A]``: added to the actions (:func:`action_gradients`);
+    ``split`` (a scalar in [0, 1], diagnostics): the gradient passes through the rewards scaled
+    by ``split`` and through the target critic's values by ``1 - split`` (the values are
+    unchanged): 1 keeps the reward part of the gradient, 0 the value part.
     """
     wm_params, target_params, start = sg(wm_params), sg(target_params), sg(start)
     task = None if task is None else sg(task)
+    kind = cfg.actor_dist
 
     def policy(feat, tsk, k):
         mean, std = actor.apply(actor_params, feat, tsk)
-        return tanh_normal_sample(k, mean, std)
+        return action_dist.sample(kind, k, mean, std)
 
-    traj = imagine(model, wm_params, start, task, policy, key, cfg.horizon)
+    traj = imagine(model, wm_params, start, task, policy, key, cfg.horizon, delta)
     feat = features(traj.states)  # [H, N, F]
-    reward = model.apply(wm_params, feat, traj.tasks, method=WorldModel.reward)
+    reward = model.apply(wm_params, feat, traj.tasks, traj.actions, method=WorldModel.reward)
     value = critic.apply(target_params, feat, traj.tasks)
+    if split is not None:
+        reward = sg(reward) + split * (reward - sg(reward))
+        value = sg(value) + (1.0 - split) * (value - sg(value))
     if cfg.pcont:
         pcont = jax.nn.sigmoid(model.apply(wm_params, feat, traj.tasks,
                                            method=WorldModel.pcont_logits))
@@ -95,18 +115,161 @@ def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
     # mean over the valid starts and the H - 1 steps: sum(w * m * R) / (H - 1) / sum(m)
     share = m * (n / jnp.maximum(jnp.sum(m), 1.0))  # exactly 1 for all when all are valid
     weight = sg(weight * share[None])
-    loss = -jnp.mean(weight * returns)
+    return Rollout(traj, feat, reward, value, pcont, returns, weight, share)
+
+
+def return_scale(cfg: AgentConfig, norm: dict, returns: jax.Array, share: jax.Array):
+    """DreamerV3's return normalisation (``cfg.return_norm="percentile"``): ``(scale, norm)``
+    with the EMAs of the 5th and 95th percentiles of the returns of the valid starts updated by
+    this batch (decay ``return_norm_decay``; DreamerV3 ``Normalize(impl='perc', rate=0.01,
+    debias=False)`` of ``embodied/jax/utils.py``, starting at 0) and ``scale = max(1, hi -
+    lo)`` of the updated EMAs (DreamerV3 uses the updated statistics, ``limit=1``). Without it
+    ``(1.0, norm)``."""
+    if cfg.return_norm == "none":
+        return 1.0, norm
+    valid = jnp.broadcast_to(share[None] > 0, returns.shape)
+    lo, hi = jnp.nanpercentile(jnp.where(valid, sg(returns), jnp.nan), jnp.array([5.0, 95.0]))
+    any_valid = jnp.any(valid)
+    d = cfg.return_norm_decay
+    new = dict(lo=jnp.where(any_valid, d * norm["lo"] + (1.0 - d) * lo, norm["lo"]),
+               hi=jnp.where(any_valid, d * norm["hi"] + (1.0 - d) * hi, norm["hi"]))
+    return jnp.maximum(1.0, new["hi"] - new["lo"]), new
+
+
+def init_norm(cfg: AgentConfig) -> dict:
+    """The return-normalisation state of a fresh agent (``AgentState.norm``)."""
+    if cfg.return_norm == "none":
+        return {}
+    return dict(lo=jnp.zeros((), jnp.float32), hi=jnp.zeros((), jnp.float32))
+
+
+def policy_objective(kind: str, grad: str, mix: float, entropy_weight: float,
+                     returns: jax.Array, baseline: jax.Array, raw: jax.Array, mean: jax.Array,
+                     std: jax.Array, scale) -> tuple[jax.Array, dict]:
+    """The per-step objective the actor maximises, ``[T, N]`` (DreamerV2 ``actor_loss``,
+    DreamerV3 ``imag_loss``).
+
+    ``returns``: V_lambda of each step (differentiable for ``"dynamics"``/``"both"``);
+    ``baseline``: the target critic at the state where the step's action was taken; ``raw``:
+    that action's raw sample and ``mean``/``std`` the policy there (differentiable).
+    ``"dynamics"``: ``R / scale``; ``"reinforce"``: ``log pi(a) * sg((R - baseline) / scale)``;
+    ``"both"``: ``mix`` times the first plus ``1 - mix`` times the second; plus
+    ``entropy_weight * H(pi)``.
+    """
+    metrics = {}
+    objective = returns if isinstance(scale, float) and scale == 1.0 else returns / scale
+    if grad != "dynamics":
+        adv = sg((returns - baseline) / scale)
+        score = action_dist.log_prob(kind, sg(raw), mean, std) * adv
+        objective = score if grad == "reinforce" else mix * objective + (1.0 - mix) * score
+        metrics["actor_advantage_abs"] = jnp.mean(jnp.abs(adv))
+    if entropy_weight > 0:
+        # the sample as a reparameterised function of (mean, std): the pathwise gradient of the
+        # tanh-Normal's one-sample entropy estimate (the others have closed forms)
+        eps = sg((raw - mean) / std)
+        ent = action_dist.entropy(kind, mean, std, mean + std * eps)
+        objective = objective + entropy_weight * ent
+        metrics["actor_entropy"] = jnp.mean(ent)
+    return objective, metrics
+
+
+def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
+               task: jax.Array | None, key: jax.Array, *, cfg: AgentConfig,
+               model: WorldModel, actor: Actor, critic: ScalarHead,
+               start_mask: jax.Array | None = None, norm: dict | None = None,
+               ) -> tuple[jax.Array, ActorAux]:
+    """``-mean(cumulative discount * objective)`` over an imagined rollout.
+
+    The objective is V_lambda (Dreamer v1, ``actor_grad="dynamics"``) or the options of
+    :func:`policy_objective`, on returns divided by :func:`return_scale`.
+    World-model and target-critic parameters, the start states and ``l`` are stop-gradient: only
+    ``actor_params`` receive gradient (the world model, set encoder included, is frozen during
+    behaviour learning). ``start`` and ``task`` are flat ``[N, ...]``. ``start_mask`` ``[N]``
+    (default all ones): the mean runs over the starts where it is 1 only, so padded rows of
+    short episodes neither start a rollout that counts nor enter the critic's loss. ``norm``:
+    ``AgentState.norm`` before this update (default :func:`init_norm`).
+    """
+    # REINFORCE alone needs no gradient through the imagined actions
+    imag_params = sg(actor_params) if cfg.actor_grad == "reinforce" else actor_params
+    ro = imagined_returns(imag_params, wm_params, target_params, start, task, key, cfg=cfg,
+                          model=model, actor=actor, critic=critic, start_mask=start_mask)
+    traj, returns, weight, share = ro.traj, ro.returns, ro.weight, ro.share
+    norm = init_norm(cfg) if norm is None else norm
+    scale, norm = return_scale(cfg, norm, returns, share)
+    start_feat = sg(features(start))
+    extra = {}
+    if cfg.actor_grad == "dynamics" and cfg.actor_entropy == 0:
+        objective = returns if cfg.return_norm == "none" else returns / scale
+    else:
+        # the policy where each step's action was taken: the start, then states 0..H-3
+        feat_prev = jnp.concatenate([start_feat[None], sg(ro.feat[:-2])], 0)
+        task_prev = None if traj.tasks is None else sg(traj.tasks[:-1])
+        mean, std = actor.apply(actor_params, feat_prev, task_prev)
+        baseline = critic.apply(sg(target_params), feat_prev, task_prev)
+        objective, extra = policy_objective(
+            cfg.actor_dist, cfg.actor_grad, cfg.actor_grad_mix, cfg.actor_entropy, returns,
+            baseline, traj.raw[:-1], mean, std, scale)
+    loss = -jnp.mean(weight * objective)
     tasks = None if traj.tasks is None else sg(traj.tasks[:-1])
 
     def masked(x):  # mean over steps and valid starts
         x = x.reshape(x.shape[:2] + (-1,)).mean(-1)
         return jnp.mean(x * share[None])
 
+    start_mean, start_std = actor.apply(sg(actor_params), start_feat, task)
+    action_abs = jnp.abs(traj.actions)
     metrics = dict(
-        imag_reward=masked(reward), imag_return=masked(returns),
-        imag_action_abs=masked(jnp.abs(traj.actions)), imag_pcont=masked(pcont),
-    )
-    return loss, ActorAux(sg(feat[:-1]), tasks, sg(returns), weight, metrics)
+        imag_reward=masked(ro.reward), imag_return=masked(returns),
+        imag_action_abs=masked(action_abs), imag_pcont=masked(ro.pcont),
+        imag_action_sat=masked((action_abs > 0.99).astype(jnp.float32)),
+        actor_std=jnp.mean(jnp.mean(start_std, -1) * share),
+        actor_mean_abs=jnp.mean(jnp.mean(jnp.abs(start_mean), -1) * share), **extra)
+    if cfg.return_norm != "none":
+        metrics["return_scale"] = scale
+    return loss, ActorAux(sg(ro.feat[:-1]), tasks, sg(returns), weight, metrics, norm)
+
+
+def action_gradients(actor_params, wm_params, target_params, start: RSSMState,
+                     task: jax.Array | None, key: jax.Array, *, cfg: AgentConfig,
+                     model: WorldModel, actor: Actor, critic: ScalarHead,
+                     start_mask: jax.Array | None = None) -> dict:
+    """Where the returns push the imagined actions (the saturated-pose diagnostics).
+
+    The gradient of ``J = mean(weight * V_lambda)`` (the analytic actor objective of Dreamer v1,
+    whatever ``actor_grad`` is) with respect to each imagined action ``a_t`` (t < H - 1: the
+    last action reaches only the bootstrap), split into the part through the rewards (values
+    stop-gradient) and the part through the target critic's values (rewards stop-gradient):
+    ``imag_grad_reward`` and ``imag_grad_value`` (mean |dJ/da| over the actions of valid starts)
+    and the outwardness ``sum(g * a) / sum(|g| |a|)`` of each part and of the whole
+    (``imag_outward_*``): > 0 pushes the actions towards the bounds, < 0 inwards. All share one
+    imagined rollout (one key).
+    """
+    h, n = cfg.horizon, start.deter.shape[0]
+    a_size = actor.action_size
+    zero = jnp.zeros((h, n, a_size), jnp.float32)
+
+    def objective(delta, split):
+        ro = imagined_returns(actor_params, wm_params, target_params, start, task, key,
+                              cfg=cfg, model=model, actor=actor, critic=critic,
+                              start_mask=start_mask, delta=delta, split=split)
+        return jnp.mean(ro.weight * ro.returns), (ro.traj.actions, ro.share)
+
+    # both parts in one (vmapped) backward pass: split 1 is the reward part, 0 the value part
+    grads, (actions, share) = jax.vmap(jax.grad(objective, has_aux=True), in_axes=(None, 0))(
+        zero, jnp.array([1.0, 0.0], jnp.float32))
+    g, a = grads[:, :-1], sg(actions[0, :-1])
+    w = (share[0] > 0).astype(jnp.float32)[None, :, None]
+    count = jnp.maximum(jnp.sum(w) * (h - 1) * a_size, 1.0)
+    out = {}
+    for i, part in enumerate(("reward", "value")):
+        out[f"imag_grad_{part}"] = jnp.sum(jnp.abs(g[i]) * w) / count
+        out[f"imag_outward_{part}"] = _outward(g[i], a, w)
+    out["imag_outward"] = _outward(g[0] + g[1], a, w)
+    return out
+
+
+def _outward(g, a, w):
+    return jnp.sum(g * a * w) / jnp.maximum(jnp.sum(jnp.abs(g) * jnp.abs(a) * w), 1e-30)
 
 
 def value_loss(critic_params, aux: ActorAux, *, critic: ScalarHead) -> jax.Array:

@@ -1,10 +1,10 @@
-"""Building blocks: MLPs, the heads of Dreamer v1, the few distributions we need, gradient clipping,
+"""Building blocks: MLPs, the heads of Dreamer v1, the diagonal Gaussian, gradient clipping,
 and an orthogonal initialiser without LAPACK (for the GRU).
 
-Neither ``distrax`` nor TensorFlow Probability is a dependency: the diagonal-Gaussian and
-tanh-Normal formulas used by the HiP-RSSM and the actor are written out here (and tested against
-closed forms). All networks are MLPs with ELU activations, as Dreamer v1 uses for proprioceptive
-inputs.
+Neither ``distrax`` nor TensorFlow Probability is a dependency: the diagonal-Gaussian formulas
+used by the HiP-RSSM are written out here, the actor's distributions in
+:mod:`hip_jax.model.action_dist` (both tested against closed forms). All networks are MLPs
+with ELU activations, as Dreamer v1 uses for proprioceptive inputs.
 
 Mixed precision (``AgentConfig.compute_dtype="bfloat16"``) follows DreamerV3's recipe (Hafner
 et al. 2023, "Mastering Diverse Domains through World Models"; its code's ``compute_dtype:
@@ -25,6 +25,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
+
+from hip_jax.model import action_dist
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -84,10 +86,13 @@ class MLP(nn.Module):
 
 
 class Actor(nn.Module):
-    """Dreamer v1's action model pi(a | s, l): a tanh-transformed diagonal Normal (section 3.3).
+    """The action model pi(a | s, l) (section 3.3): an MLP whose two outputs per action
+    dimension parameterise ``dist`` (:mod:`hip_jax.model.action_dist`; Dreamer v1's
+    tanh-transformed diagonal Normal by default).
 
-    Returns the pre-tanh ``(mean, std)`` with ``mean = mean_scale * tanh(x / mean_scale)`` and
-    ``std = softplus(y + raw_init_std) + min_std`` where ``softplus(raw_init_std) = init_std``.
+    Returns that distribution's ``(mean, std)``: for the tanh-Normal the pre-tanh
+    ``mean = mean_scale * tanh(x / mean_scale)`` and ``std = softplus(y + raw_init_std) +
+    min_std`` where ``softplus(raw_init_std) = init_std``.
     """
 
     action_size: int
@@ -97,16 +102,15 @@ class Actor(nn.Module):
     mean_scale: float = 5.0
     min_std: float = 1e-4
     dtype: Any = None  # compute dtype of the MLP; mean and std are float32
+    dist: str = "tanh_normal"
 
     @nn.compact
     def __call__(self, feat: jax.Array, task: jax.Array | None) -> tuple[jax.Array, jax.Array]:
         x = MLP(self.layers, self.units, 2 * self.action_size, self.dtype)(
             concat_task(feat, task))
         mean, raw_std = jnp.split(x, 2, -1)
-        raw_init_std = math.log(math.expm1(self.init_std))
-        mean = self.mean_scale * jnp.tanh(mean / self.mean_scale)
-        std = jax.nn.softplus(raw_std + raw_init_std) + self.min_std
-        return mean, std
+        return action_dist.parameters(self.dist, mean, raw_std, self.init_std,
+                                      self.mean_scale, self.min_std)
 
 
 class ScalarHead(nn.Module):
@@ -208,20 +212,6 @@ def unit_gaussian_log_prob(x: jax.Array, mean: jax.Array, event_dims: int = 1) -
     """log N(x | mean, I) summed over the last ``event_dims`` axes (Dreamer's decoder heads)."""
     lp = -0.5 * (x - mean) ** 2 - 0.5 * LOG_2PI
     return jnp.sum(lp, axis=tuple(range(-event_dims, 0))) if event_dims else lp
-
-
-def tanh_normal_sample(key: jax.Array, mean: jax.Array, std: jax.Array) -> jax.Array:
-    """A reparameterised sample of ``tanh(N(mean, std))``."""
-    return jnp.tanh(gaussian_sample(key, Gaussian(mean, std)))
-
-
-def tanh_normal_mode(mean: jax.Array) -> jax.Array:
-    """The deterministic action for evaluation: ``tanh(mean)``.
-
-    Dreamer v1 estimates the mode of the tanh-Normal from 100 samples; the tanh of the Normal's
-    mode is the usual deterministic stand-in and needs no sampling.
-    """
-    return jnp.tanh(mean)
 
 
 # ----------------------------------------------------------------------------------------------

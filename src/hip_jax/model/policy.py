@@ -22,8 +22,8 @@ from flax import struct
 
 from hip_jax import context as ctx
 from hip_jax.checks import check_int
+from hip_jax.model import action_dist
 from hip_jax.model.agent import Agent, AgentState
-from hip_jax.model.networks import tanh_normal_mode, tanh_normal_sample
 from hip_jax.model.rssm import RSSMState, WorldModel, features, zero_state
 from hip_jax.model.task_inference import sample_task
 from hip_jax.pytree import tree_where
@@ -84,8 +84,9 @@ def act_with_info(agent: Agent, state: AgentState, ps: PolicyState, obs: jax.Arr
                   task: jax.Array | None, key: jax.Array, mode: str = "explore"
                   ) -> tuple[PolicyState, jax.Array, dict]:
     """:func:`act`, and what it computed on the way (for diagnostics): ``post`` (the
-    posterior state at ``obs``), ``task_input`` (what the networks saw: ``l``, the oracle
-    task, or ``None``) and, for ``inferred``, ``task_mean`` and ``task_var`` of p(l | C)."""
+    posterior state at ``obs``), ``post_action`` (the action that led to it), ``task_input``
+    (what the networks saw: ``l``, the oracle task, or ``None``) and, for ``inferred``,
+    ``task_mean`` and ``task_var`` of p(l | C)."""
     if mode not in MODES:
         raise ValueError(f"mode={mode!r} is invalid: allowed one of {MODES}")
     src = agent.cfg.task_source
@@ -109,18 +110,21 @@ def act_with_info(agent: Agent, state: AgentState, ps: PolicyState, obs: jax.Arr
     post, _ = model.apply(state.wm_params, ps.rssm, ps.prev_action, embed, tsk, obs_key,
                           method=WorldModel.obs_step)
     mean_a, std_a = agent.actor.apply(state.actor_params, features(post), tsk)
+    kind = agent.cfg.actor_dist
     if mode == "explore":
-        action = tanh_normal_sample(act_key, mean_a, std_a)
+        action, _ = action_dist.sample(kind, act_key, mean_a, std_a)
         noise = agent.cfg.expl_noise * jax.random.normal(noise_key, action.shape)
         action = jnp.clip(action + noise, -1.0, 1.0)
     else:
-        action = tanh_normal_mode(mean_a)
-    info.update(post=post, task_input=tsk)
+        action = action_dist.mode(kind, mean_a)  # in [-1, 1] for every distribution
+    info.update(post=post, task_input=tsk, post_action=ps.prev_action)
     return ps.replace(rssm=post, prev_action=action, task=lat), action, info
 
 
 def predict_reward(agent: Agent, state: AgentState, post: RSSMState,
-                   task: jax.Array | None) -> jax.Array:
-    """Mean of the reward model p(r_t | s_t, l) at the posterior ``post`` ``[E, ...]``."""
-    reward = agent.model.apply(state.wm_params, features(post), task, method=WorldModel.reward)
+                   task: jax.Array | None, action: jax.Array | None = None) -> jax.Array:
+    """Mean of the reward model p(r_t | s_t, l) at the posterior ``post`` ``[E, ...]``
+    (``action``: the action that led to it, read with ``reward_action``)."""
+    reward = agent.model.apply(state.wm_params, features(post), task, action,
+                               method=WorldModel.reward)
     return reward.astype(jnp.float32)

@@ -151,8 +151,15 @@ class WorldModel(nn.Module):
         """Mean of p(o_t | s_t, l) (unit variance)."""
         return self.decoder(concat_task(feat, task))
 
-    def reward(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
-        """Mean of p(r_t | s_t, l) (unit variance)."""
+    def reward(self, feat: jax.Array, task: jax.Array | None,
+               action: jax.Array | None = None) -> jax.Array:
+        """Mean of p(r_t | s_t, l) (unit variance); with ``reward_action`` p(r_t | s_t, a_{t-1},
+        l), ``action`` being the action that led to ``s_t`` (required then, ignored else)."""
+        if self.cfg.reward_action:
+            if action is None:
+                raise ValueError("WorldModel.reward: action=None is invalid with "
+                                 "reward_action=True: allowed the actions that led to feat")
+            feat = jnp.concatenate([feat, action.astype(feat.dtype)], -1)
         return self.reward_head(feat, task)
 
     def pcont_logits(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
@@ -169,7 +176,7 @@ class WorldModel(nn.Module):
         state = zero_state(obs.shape[:1], self.cfg)
         post, _ = self.obs_step(state, action, self.embed(obs), task, key)
         feat = features(post)
-        out = (self.decode(feat, task), self.reward(feat, task))
+        out = (self.decode(feat, task), self.reward(feat, task, action))
         if self.cfg.pcont:
             out = out + (self.pcont_logits(feat, task),)
         if self.cfg.task_source == "inferred":
@@ -206,35 +213,44 @@ def observe(model: WorldModel, params, obs: jax.Array, action: jax.Array,
 
 class Imagined(NamedTuple):
     """An imagined rollout, time-major ``[H, N, ...]``: the H states after the start, the actions
-    that led to them, and the task input used at each step (``None`` for ``none``)."""
+    that led to them, the policy's raw samples of those actions (what their log-probability is
+    computed from, :mod:`hip_jax.model.action_dist`), and the task input used at each step
+    (``None`` for ``none``)."""
 
     states: RSSMState
     actions: jax.Array
     tasks: jax.Array | None
+    raw: jax.Array
 
 
-PolicyFn = Callable[[jax.Array, jax.Array | None, jax.Array], jax.Array]
+PolicyFn = Callable[[jax.Array, jax.Array | None, jax.Array], tuple[jax.Array, jax.Array]]
 
 
 def imagine(model: WorldModel, params, start: RSSMState, task: jax.Array | None,
-            policy: PolicyFn, key: jax.Array, horizon: int) -> Imagined:
+            policy: PolicyFn, key: jax.Array, horizon: int,
+            delta: jax.Array | None = None) -> Imagined:
     """Roll the prior forward ``horizon`` steps from ``start`` ``[N, ...]`` with ``l`` fixed.
 
-    ``policy(feat, task, key) -> action`` (Dreamer v1 feeds it stop-gradient features; the
-    gradient reaches the actor through the actions and the dynamics).
+    ``policy(feat, task, key) -> (action, raw)`` (Dreamer v1 feeds it stop-gradient features;
+    the gradient reaches the actor through the actions and the dynamics). ``delta``
+    ``[H, N, A]`` (diagnostics): added to the actions, so that the gradient with respect to it
+    is the gradient with respect to the imagined actions.
     """
     keys = jax.random.split(key, horizon)
 
-    def step(carry, k):
+    def step(carry, x):
         state, tsk = carry
+        k, d = x
         act_key, img_key = jax.random.split(k)
-        action = policy(jax.lax.stop_gradient(features(state)), tsk, act_key)
+        action, raw = policy(jax.lax.stop_gradient(features(state)), tsk, act_key)
+        if d is not None:
+            action = action + d
         nxt = model.apply(params, state, action, tsk, img_key, method=WorldModel.img_step)
-        return (nxt, tsk), (nxt, action, tsk)
+        return (nxt, tsk), (nxt, action, tsk, raw)
 
-    _, (states, actions, tasks) = jax.lax.scan(step, (start, task), keys,
-                                               unroll=model.cfg.unroll)
-    return Imagined(states, actions, tasks)
+    _, (states, actions, tasks, raw) = jax.lax.scan(step, (start, task), (keys, delta),
+                                                    unroll=model.cfg.unroll)
+    return Imagined(states, actions, tasks, raw)
 
 
 def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
@@ -287,7 +303,7 @@ def model_loss(model: WorldModel, params, obs: jax.Array, action: jax.Array,
     post, prior = observe(model, params, obs, action, task, key)
     feat = features(post)
     obs_pred = model.apply(params, feat, task, method=WorldModel.decode)
-    reward_pred = model.apply(params, feat, task, method=WorldModel.reward)
+    reward_pred = model.apply(params, feat, task, action, method=WorldModel.reward)
     obs_nll = -masked_mean(unit_gaussian_log_prob(obs, obs_pred), mask)
     reward_nll = -masked_mean(unit_gaussian_log_prob(reward, reward_pred, 0), mask)
     kl_loss, kl = balanced_kl(post.dist, prior.dist, mask, cfg.kl_balance, cfg.free_nats)

@@ -50,7 +50,8 @@ def behaviour_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
     start_mask = None if mask is None else flat(mask)
     loss_fn = lambda p: losses.actor_loss(
         p, wm_params, state.target_params, start, task, key, cfg=agent.cfg,
-        model=agent.model, actor=agent.actor, critic=agent.critic, start_mask=start_mask)
+        model=agent.model, actor=agent.actor, critic=agent.critic, start_mask=start_mask,
+        norm=state.norm)
     (a_loss, aux), a_grads = jax.value_and_grad(loss_fn, has_aux=True)(state.actor_params)
     v_fn = lambda p: losses.value_loss(p, aux, critic=agent.critic)
     v_loss, v_grads = jax.value_and_grad(v_fn)(state.critic_params)
@@ -64,7 +65,8 @@ def behaviour_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
                "actor_grad_norm": global_norm(a_grads),
                "value_grad_norm": global_norm(v_grads)}
     state = state.replace(actor_params=actor_params, critic_params=critic_params,
-                          target_params=target, actor_opt=a_opt, critic_opt=v_opt, step=count)
+                          target_params=target, actor_opt=a_opt, critic_opt=v_opt, step=count,
+                          norm=aux.norm)
     return state, metrics
 
 
@@ -79,3 +81,20 @@ def update_step(agent: Agent, state: AgentState, batch: Batch, key: jax.Array):
                                       batch.mask)
     metrics = {k: jnp.asarray(v, jnp.float32) for k, v in {**m_metrics, **b_metrics}.items()}
     return state, metrics
+
+
+def behaviour_diagnostics(agent: Agent, state: AgentState, batch: Batch, key: jax.Array) -> dict:
+    """The saturated-pose diagnostics of the actor (NOTES.md, "The saturated-pose trap") on one
+    batch, without updating anything: :func:`hip_jax.model.losses.action_gradients` from the batch's
+    posterior states (the gradient of the returns with respect to the imagined actions, its
+    reward and value parts and their outwardness)."""
+    model_key, imag_key = jax.random.split(key)
+    _, (post, task, _) = losses.world_model_loss(agent, state.wm_params, batch, model_key)
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])
+    start = jax.tree_util.tree_map(lambda x: flat(jax.lax.stop_gradient(x)), post)
+    task = None if task is None else flat(jax.lax.stop_gradient(task))
+    out = losses.action_gradients(
+        state.actor_params, state.wm_params, state.target_params, start, task, imag_key,
+        cfg=agent.cfg, model=agent.model, actor=agent.actor, critic=agent.critic,
+        start_mask=flat(batch.mask))
+    return {k: jnp.asarray(v, jnp.float32) for k, v in out.items()}

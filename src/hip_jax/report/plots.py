@@ -9,9 +9,13 @@ and writes, next to ``FILE`` (default ``DIR/curves.png``):
 - ``summary.csv``: one row per (agent, seed): epochs logged, env steps, final and best evaluation
   return, and at the final evaluation the return of standing still on the same episodes
   (``eval_return_still``), the task diagnostics ``task_r2`` (HiP-Dreamer) and the reward
-  model's error ``eval_reward_mse`` (empty where a run did not log them);
+  model's error ``eval_reward_mse``, the policy's mean |action| ``eval_action_abs`` (empty where
+  a run did not log them) and, for environments with task levels (target velocities, DMC
+  skills), the final return, standing-still return and mean |action| of each level
+  (``final_eval_return[LEVEL]`` ...);
 - ``final_table.md``: IQM, mean and median of the seeds' final evaluation returns with 95% CIs,
-  the mean final ``task_r2`` and ``eval_reward_mse`` per agent, and the standing-still return.
+  the mean final ``task_r2`` and ``eval_reward_mse`` per agent, the standing-still return, and
+  the final return and mean |action| per task level against standing still on that level.
 
 The curves carry the standing-still reference (zero actions on the evaluation episodes, the
 mean over every logged ``eval_return_still``) as a dashed line.
@@ -65,9 +69,13 @@ SUMMARY_COLUMNS = (
     "final_eval_return_still",
     "final_task_r2",
     "final_eval_reward_mse",
+    "final_eval_action_abs",
 )
 # metrics of the final evaluation that the summary reports (column final_<key>)
-FINAL_KEYS = ("eval_return_still", "task_r2", "eval_reward_mse")
+FINAL_KEYS = ("eval_return_still", "task_r2", "eval_reward_mse", "eval_action_abs")
+# the per-level metrics of the evaluation (hip_jax.training.runner.task_level_metrics)
+LEVEL_KEYS = ("eval_return", "eval_return_still", "eval_action_abs")
+_LEVEL = re.compile(r"^eval_return\[(.+)\]$")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +142,20 @@ def _final(records: Sequence[dict], key: str) -> float | None:
     return None if last is None else _number(last.get(key))
 
 
+def task_levels(runs: Sequence[AgentRuns]) -> list[str]:
+    """The task levels that any run's evaluations report (``eval_return[LEVEL]``), in the
+    order they first appear."""
+    seen: dict[str, None] = {}
+    for run in runs:
+        for recs in run.records.values():
+            for r in recs:
+                for k in r:
+                    m = _LEVEL.match(k)
+                    if m:
+                        seen.setdefault(m.group(1))
+    return list(seen)
+
+
 def still_reference(runs: Sequence[AgentRuns]) -> float | None:
     """The mean of every logged ``eval_return_still`` (standing still on the evaluation
     episodes); None when no run logged it."""
@@ -154,8 +176,15 @@ def eval_matrix(run: AgentRuns) -> tuple[np.ndarray, np.ndarray, list[int]]:
     return steps, scores, list(per_seed)
 
 
+def summary_columns(runs: Sequence[AgentRuns]) -> tuple[str, ...]:
+    """:data:`SUMMARY_COLUMNS` and ``final_<key>[LEVEL]`` for every task level."""
+    return SUMMARY_COLUMNS + tuple(f"final_{k}[{level}]" for level in task_levels(runs)
+                                   for k in LEVEL_KEYS)
+
+
 def summary_rows(runs: Sequence[AgentRuns]) -> list[dict]:
-    """One dict per (agent, seed) with :data:`SUMMARY_COLUMNS` (``None`` where unknown)."""
+    """One dict per (agent, seed) with :func:`summary_columns` (``None`` where unknown)."""
+    levels = task_levels(runs)
     rows = []
     for run in runs:
         for seed, records in run.records.items():
@@ -172,6 +201,8 @@ def summary_rows(runs: Sequence[AgentRuns]) -> list[dict]:
                     "best_eval_return": max(evals.values()) if evals else None,
                     "n_evals": len(evals),
                     **{f"final_{k}": _final(records, k) for k in FINAL_KEYS},
+                    **{f"final_{k}[{level}]": _final(records, f"{k}[{level}]")
+                       for level in levels for k in LEVEL_KEYS},
                 }
             )
     return rows
@@ -180,7 +211,7 @@ def summary_rows(runs: Sequence[AgentRuns]) -> list[dict]:
 def write_summary_csv(runs: Sequence[AgentRuns], path: str | os.PathLike) -> str:
     """Write :func:`summary_rows` as CSV (empty cells where unknown); returns the path."""
     with open(path, "w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=SUMMARY_COLUMNS)
+        writer = csv.DictWriter(f, fieldnames=summary_columns(runs))
         writer.writeheader()
         for row in summary_rows(runs):
             writer.writerow({k: "" if v is None else v for k, v in row.items()})
@@ -266,11 +297,45 @@ def write_final_table(
         if still is not None:
             text += (f"\nStanding still (zero actions) on the same evaluation episodes: "
                      f"{still:.1f}.\n")
+        text += _level_table(runs)
     else:
         text += "No evaluation returns yet.\n"
     with open(path, "w", encoding="utf-8") as f:
         f.write(text)
     return os.fspath(path)
+
+
+def _level_table(runs: Sequence[AgentRuns]) -> str:
+    """Markdown: the final return and mean |action| per task level (mean over seeds [min,
+    max]), and standing still on each level; empty without task levels."""
+    levels = task_levels(runs)
+    if not levels:
+        return ""
+
+    def finals(run, key):
+        return [v for v in (_final(r, key) for r in run.records.values()) if v is not None]
+
+    head = "| agent | " + " | ".join(levels) + " |\n|---|" + "---|" * len(levels) + "\n"
+    rows = ""
+    for run in runs:
+        cells = []
+        for level in levels:
+            ret = finals(run, f"eval_return[{level}]")
+            act = finals(run, f"eval_action_abs[{level}]")
+            if not ret:
+                cells.append("-")
+                continue
+            cell = f"{np.mean(ret):.1f} [{min(ret):.0f}, {max(ret):.0f}]"
+            cells.append(cell + (f", abs(a) {np.mean(act):.2f}" if act else ""))
+        rows += f"| {run.agent} | " + " | ".join(cells) + " |\n"
+    still = []
+    for level in levels:
+        v = [x for run in runs for x in finals(run, f"eval_return_still[{level}]")]
+        still.append(f"{np.mean(v):.1f}" if v else "-")
+    rows += "| standing still | " + " | ".join(still) + " |\n"
+    return ("\n## Final return per task level\n\nMean over seeds of the final evaluation's "
+            "episodes of each level [lowest, highest seed], and the policy's mean |action| "
+            "there.\n\n" + head + rows)
 
 
 def make_report(

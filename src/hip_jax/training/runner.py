@@ -239,6 +239,7 @@ class Run:
                 n_active = int(active.sum())  # the last chunk stops at the budget
                 epochs = {k: np.asarray(v)[:, :n_active] for k, v in metrics["epochs"].items()}
                 evaluation = {k: np.asarray(v) for k, v in metrics["eval"].items()}
+                evaluation.update(task_level_metrics(trainer.env, metrics["episodes"]))
                 problem = first_nonfinite(epochs, c * epochs_per_chunk)
                 if problem:
                     raise NonFiniteError(f"{cfg.name}: {problem}; run stopped (last good "
@@ -313,6 +314,31 @@ class Run:
             run_folder.append_metrics(d / run_folder.METRICS, records)
         for w in writers:
             w.flush()
+
+
+def task_level_metrics(env, episodes: dict) -> dict[str, np.ndarray]:
+    """The evaluation per task level: ``eval_return[LABEL]``, ``eval_return_still[LABEL]`` and
+    ``eval_action_abs[LABEL]`` ``[S]`` (the mean over the seed's evaluation episodes of that
+    level; NaN where a seed played none), ``LABEL`` being ``env.task_label`` of the episode's
+    task vector (``target_velocity=2``, a DMC skill), in the order the levels first appear;
+    empty where the environment has no task levels."""
+    tasks = np.asarray(episodes["task"])  # [S, E, K]
+    if tasks.ndim != 3:
+        return {}
+    labels = [[env.task_label(t) for t in seed] for seed in tasks]
+    if any(label is None for seed in labels for label in seed):
+        return {}
+    order = list(dict.fromkeys(label for seed in labels for label in seed))
+    out = {}
+    for key, name in (("returns", "eval_return"), ("still", "eval_return_still"),
+                      ("action_abs", "eval_action_abs")):
+        values = np.asarray(episodes[key], np.float64)  # [S, E]
+        for label in order:
+            sel = np.array([[lab == label for lab in seed] for seed in labels])
+            count = sel.sum(1)
+            total = np.where(sel, values, 0.0).sum(1)
+            out[f"{name}[{label}]"] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    return out
 
 
 def _py(x):

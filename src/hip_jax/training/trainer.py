@@ -48,7 +48,7 @@ from hip_jax.envs.wrappers import BatchedEnv
 from hip_jax.model import policy
 from hip_jax.model.agent import Agent, AgentState
 from hip_jax.model.policy import PolicyState
-from hip_jax.model.update import update_step
+from hip_jax.model.update import behaviour_diagnostics, update_step
 from hip_jax.pytree import all_finite
 from hip_jax.training import replay
 from hip_jax.training.diagnostics import evaluation_metrics
@@ -57,6 +57,8 @@ MODES = ("random", "explore", "eval", "still")
 # The key of the fixed evaluation episodes (``TrainConfig.eval_tasks="fixed"``): the same for
 # every agent, seed and evaluation.
 EVAL_SEED = 20261215
+# folded into an epoch's update key for the batch of its behaviour diagnostics
+DIAG_FOLD = 0x0D1A6
 
 
 @struct.dataclass
@@ -227,7 +229,8 @@ class Trainer:
         t), ``deter``/``stoch`` (that posterior's h and s), ``task`` (the oracle task vector in
         force at step t, ``info["task"]``), ``task_input`` (what the networks saw: the posterior
         mean of ``l`` in "eval", the oracle task; absent for vanilla) and, for HiP-Dreamer,
-        ``task_var`` (the variance of p(l | C)). Row T, past every episode's end (one more
+        ``task_var`` (the variance of p(l | C)), ``action_abs`` (the mean |action| of step
+        t). Row T, past every episode's end (one more
         step is run), holds the posterior of the final observations of the episodes that ran
         to the time limit, so the reward that arrives with them is predicted too
         (:mod:`hip_jax.training.diagnostics`).
@@ -258,8 +261,9 @@ class Trainer:
                                                         env.info["task"], act_key, mode)
                 if trace:
                     post = info["post"]
-                    record = dict(reward_pred=policy.predict_reward(agent, agent_state, post,
-                                                                    info["task_input"]),
+                    record = dict(reward_pred=policy.predict_reward(
+                                      agent, agent_state, post, info["task_input"],
+                                      info["post_action"]),
                                   deter=post.deter, stoch=post.stoch, task=env.info["task"])
                     if info["task_input"] is not None:
                         record["task_input"] = info["task_input"]
@@ -271,7 +275,8 @@ class Trainer:
             ended = (nxt.done > 0) | (nxt.truncated > 0) | (nxt.info["nan"] > 0)
             alive_next = alive * (1.0 - ended.astype(alive.dtype))
             if trace:
-                record.update(alive=alive, reward=nxt.reward)
+                record.update(alive=alive, reward=nxt.reward,
+                              action_abs=jnp.mean(jnp.abs(action), -1))
             return (nxt, ps, alive_next), (reward, alive, record)
 
         init = (env, ps, jnp.ones((num,), jnp.float32))
@@ -313,6 +318,12 @@ class Trainer:
         agent_state, metrics = jax.lax.scan(update, ts.agent,
                                             jax.random.split(update_key, n_updates))
         metrics = jax.tree_util.tree_map(jnp.mean, metrics)
+        # the behaviour diagnostics of the epoch's final agent, on a batch of their own (a key
+        # folded out of the update key: every other draw stays as it was)
+        diag_key, diag_sample_key = jax.random.split(jax.random.fold_in(update_key, DIAG_FOLD))
+        batch = replay.sample(ts.buffer, diag_sample_key, a.batch_size, a.seq_len,
+                              a.context_size)
+        metrics.update(behaviour_diagnostics(self.agent, agent_state, batch, diag_key))
         buffer, col, stats = self.collect(agent_state, ts.buffer, ts.collector, collect_key,
                                           self.epoch_steps, "explore")
         r = cfg.env.action_repeat
@@ -328,23 +339,38 @@ class Trainer:
         ts = TrainState(agent_state, buffer, col, key, ts.epoch + 1, env_steps)
         return ts, metrics
 
-    def evaluate(self, ts: TrainState, key: jax.Array) -> dict:
+    def evaluate(self, ts: TrainState, key: jax.Array, episodes: bool = False):
         """Mean undiscounted return and length (env steps) of ``eval_episodes`` episodes
         (``TrainConfig.eval_tasks``), the return of zero actions on the same episodes
-        (``eval_return_still``: standing still, the reference a curve is read against), and
-        the diagnostics of :func:`hip_jax.training.diagnostics.evaluation_metrics`
-        (``eval_reward_mse``; ``task_var_*`` and, with a task vector, ``task_r2`` for
-        HiP-Dreamer)."""
+        (``eval_return_still``: standing still, the reference a curve is read against), the
+        mean |action| of the policy (``eval_action_abs``) and the diagnostics of
+        :func:`hip_jax.training.diagnostics.evaluation_metrics` (``eval_reward_mse``;
+        ``task_var_*`` and, with a task vector, ``task_r2`` for HiP-Dreamer).
+
+        ``episodes=True``: ``(metrics, per_episode)`` with the per-episode ``return``,
+        ``still``, ``action_abs`` ``[E]`` and ``task`` ``[E, K]`` (the oracle task vector at the
+        first step), from which the runner reports the returns per task level
+        (``Env.task_label``)."""
         t = self.config.train
         returns, lengths, record = self.run_episodes(ts.agent, key, t.eval_episodes, trace=True,
                                                      tasks=t.eval_tasks)
         # the same starts: the same reset key (split inside run_episodes), no policy
         still, _ = self.run_episodes(None, key, t.eval_episodes, "still", tasks=t.eval_tasks)
-        return dict(eval_return=returns.mean(), eval_return_std=returns.std(),
-                    eval_return_still=still.mean(),
-                    eval_length=lengths.mean() * self.config.env.action_repeat,
-                    **evaluation_metrics(record, self.config.agent.task_source,
-                                         self.env.task_size))
+        alive = record["alive"]
+        action_abs = (record["action_abs"] * alive).sum(0) / jnp.maximum(alive.sum(0), 1.0)
+        metrics = dict(eval_return=returns.mean(), eval_return_std=returns.std(),
+                       eval_return_still=still.mean(),
+                       eval_length=lengths.mean() * self.config.env.action_repeat,
+                       eval_action_abs=action_abs.mean(),
+                       **evaluation_metrics(record, self.config.agent.task_source,
+                                            self.env.task_size))
+        if not episodes:
+            return metrics
+        # the per-episode return from the record (the same sum; the metrics above keep the
+        # fusion they had without these outputs, so their values stay bit-identical)
+        per_episode = (record["reward"] * alive).sum(0)
+        return metrics, dict(returns=per_episode, still=still, action_abs=action_abs,
+                             task=record["task"][0])
 
     def record_latents(self, agent_state: AgentState, key: jax.Array) -> dict:
         """The latent trajectories of ``eval_episodes`` evaluation episodes (paper, Appendix
@@ -370,7 +396,8 @@ class Trainer:
 
     def chunk(self, ts: TrainState, active: jax.Array | None = None) -> tuple[TrainState, dict]:
         """``eval_every`` epochs (those where ``active`` [eval_every] is false are skipped and
-        report zeros), then one evaluation: metrics with a leading epoch axis."""
+        report zeros), then one evaluation: ``{"epochs": metrics with a leading epoch axis,
+        "eval": the evaluation's metrics, "episodes": its per-episode values}``."""
         k = self.config.train.eval_every
         active = jnp.ones((k,), bool) if active is None else active
         shapes = jax.eval_shape(self.epoch, ts)[1]
@@ -381,6 +408,6 @@ class Trainer:
         ts, metrics = jax.lax.scan(lambda s, a: jax.lax.cond(a, self.epoch, skip, s), ts, active)
         key, eval_key = jax.random.split(ts.key)
         ts = ts.replace(key=key)
-        evaluation = self.evaluate(ts, eval_key)
-        return ts, {"epochs": metrics, "eval": evaluation}
+        evaluation, episodes = self.evaluate(ts, eval_key, episodes=True)
+        return ts, {"epochs": metrics, "eval": evaluation, "episodes": episodes}
 

@@ -87,6 +87,11 @@ class DMCEnv:
     def __repr__(self) -> str:
         return f"DMCEnv({self.domain!r}, {self.tasks!r}, episode_length={self.episode_length})"
 
+    def task_label(self, task) -> str | None:
+        """The name of the skill whose one-hot ``task`` is (None for a single task)."""
+        task = np.asarray(task)
+        return self.tasks[int(np.argmax(task))] if self.task_size and task.size else None
+
     # ---- pure functions -------------------------------------------------------------------
     def sample_task(self, key: jax.Array) -> jax.Array:
         """The task id an episode reset with ``key`` plays: uniform over the task list."""

@@ -1,0 +1,188 @@
+"""The behaviour-learning options of the later Dreamers (AgentConfig.actor_dist, actor_grad,
+actor_entropy, return_norm, reward_action, behavior): REINFORCE against a score-function
+estimate, the return normalisation against NumPy, the mixed gradient's ends against the pure
+ones, the reward head's action input, the bundles and their validation, the per-epoch
+action-gradient diagnostics."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hip_jax import experiments
+from hip_jax.config import BEHAVIORS, AgentConfig
+from hip_jax.model import losses
+from hip_jax.model.agent import Agent
+from hip_jax.model.rssm import RSSMState, WorldModel
+
+OBS, A = 5, 2
+
+
+@pytest.mark.parametrize("kind", ["bounded_normal", "tanh_normal"])
+def test_reinforce_gradient_is_the_score_function_estimate(kind):
+    """d/d(mean, std) of mean(log pi(a) * (R - b) / scale) equals the score-function estimate
+    written out in NumPy, and approaches the exact gradient of E[R]."""
+    rng = np.random.default_rng(0)
+    n, mu, sigma, c, b = 200_000, 0.3, 0.4, 0.8, -0.3
+    raw = (mu + sigma * rng.normal(size=(n, 1, 1))).astype(np.float32)
+    ret = -((raw[..., 0] - c) ** 2)  # [n, 1]: the return of each sample
+
+    def objective(mean, std, scale):
+        m = jnp.broadcast_to(mean, raw.shape)
+        s = jnp.broadcast_to(std, raw.shape)
+        obj, _ = losses.policy_objective(kind, "reinforce", 0.1, 0.0, jnp.asarray(ret),
+                                         jnp.full_like(ret, b), jnp.asarray(raw), m, s, scale)
+        return jnp.mean(obj)
+
+    g_mu, g_sigma = jax.grad(objective, argnums=(0, 1))(jnp.float32(mu), jnp.float32(sigma), 1.0)
+    x, adv = raw[..., 0].astype(np.float64), ret.astype(np.float64) - b
+    np.testing.assert_allclose(g_mu, np.mean((x - mu) / sigma**2 * adv), rtol=1e-3)
+    np.testing.assert_allclose(
+        g_sigma, np.mean(((x - mu) ** 2 / sigma**3 - 1 / sigma) * adv), rtol=1e-3)
+    # E[-(x - c)^2] = -(mu - c)^2 - sigma^2: d/dmu = -2 (mu - c), d/dsigma = -2 sigma
+    np.testing.assert_allclose(g_mu, -2 * (mu - c), rtol=0.05)
+    np.testing.assert_allclose(g_sigma, -2 * sigma, rtol=0.05)
+    # a return scale divides the advantage
+    g_half = jax.grad(objective)(jnp.float32(mu), jnp.float32(sigma), jnp.float32(2.0))
+    np.testing.assert_allclose(g_half, g_mu / 2, rtol=1e-5)
+
+
+def test_entropy_bonus_pushes_the_std_up():
+    raw = jnp.zeros((4, 3, 2))
+    for kind in ("tanh_normal", "trunc_normal", "bounded_normal"):
+        def objective(std, kind=kind):
+            obj, m = losses.policy_objective(kind, "dynamics", 0.1, 3e-4, jnp.zeros((4, 3)),
+                                             jnp.zeros((4, 3)), raw, jnp.zeros((4, 3, 2)),
+                                             jnp.full((4, 3, 2), std), 1.0)
+            return jnp.mean(obj)
+        assert float(jax.grad(objective)(0.5)) > 0, kind
+
+
+def test_return_normalisation_matches_numpy():
+    cfg = dataclasses.replace(AgentConfig.preset("tiny"), return_norm="percentile",
+                              return_norm_decay=0.9)
+    rng = np.random.default_rng(1)
+    norm = losses.init_norm(cfg)
+    lo = hi = 0.0
+    for i in range(4):
+        ret = rng.normal(size=(5, 12)) * (10 + 20 * i)
+        mask = (rng.uniform(size=12) > 0.3).astype(np.float32)
+        share = mask * 12 / mask.sum()
+        scale, norm = losses.return_scale(cfg, norm, jnp.asarray(ret, jnp.float32),
+                                          jnp.asarray(share))
+        valid = ret[:, mask > 0]
+        lo = 0.9 * lo + 0.1 * np.percentile(valid, 5)
+        hi = 0.9 * hi + 0.1 * np.percentile(valid, 95)
+        np.testing.assert_allclose([norm["lo"], norm["hi"]], [lo, hi], rtol=1e-4)
+        np.testing.assert_allclose(scale, max(1.0, hi - lo), rtol=1e-4)
+    # no valid start: the statistics stay; tiny returns: the scale is 1
+    same, norm2 = losses.return_scale(cfg, norm, jnp.ones((5, 12)), jnp.zeros(12))
+    np.testing.assert_allclose([norm2["lo"], norm2["hi"]], [norm["lo"], norm["hi"]])
+    s, _ = losses.return_scale(cfg, losses.init_norm(cfg), jnp.full((5, 12), 0.01),
+                               jnp.ones(12))
+    assert float(s) == 1.0
+    none = dataclasses.replace(cfg, return_norm="none")
+    assert losses.init_norm(none) == {} and losses.return_scale(none, {}, None, None) == (1.0, {})
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = AgentConfig.preset("tiny")
+    agent = Agent(cfg, OBS, A)
+    state = agent.init(jax.random.PRNGKey(0))
+    n = 12
+    ks = jax.random.split(jax.random.PRNGKey(1), 4)
+    s, d = cfg.stoch_size, cfg.deter_size
+    start = RSSMState(jax.random.normal(ks[0], (n, s)), jnp.ones((n, s)),
+                      jax.random.normal(ks[1], (n, s)), jnp.tanh(jax.random.normal(ks[2], (n, d))))
+    task = jax.random.normal(ks[3], (n, cfg.latent_task_size))
+    return cfg, agent, state, start, task
+
+
+def _actor_grads(setup, **options):
+    cfg, agent, state, start, task = setup
+    c = dataclasses.replace(cfg, **options)
+    fn = jax.jit(jax.grad(lambda p: losses.actor_loss(
+        p, state.wm_params, state.target_params, start, task, jax.random.PRNGKey(2), cfg=c,
+        model=agent.model, actor=agent.actor, critic=agent.critic)[0]))
+    return jax.tree_util.tree_leaves(fn(state.actor_params))
+
+
+def test_mixed_actor_gradient_reaches_both_ends(setup):
+    dyn = _actor_grads(setup)
+    rf = _actor_grads(setup, actor_grad="reinforce")
+    both_1 = _actor_grads(setup, actor_grad="both", actor_grad_mix=1.0)
+    both_0 = _actor_grads(setup, actor_grad="both", actor_grad_mix=0.0)
+    for a, b in zip(dyn, both_1, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
+    for a, b in zip(rf, both_0, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
+    assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(dyn, rf, strict=True)) > 1e-6
+
+
+def test_reward_head_reads_the_action_when_asked(setup):
+    cfg, _, _, start, task = setup
+    c = dataclasses.replace(cfg, reward_action=True)
+    agent = Agent(c, OBS, A)
+    state = agent.init(jax.random.PRNGKey(0))
+    feat = jnp.concatenate([start.stoch, start.deter], -1)
+    reward = lambda a: agent.model.apply(state.wm_params, feat, task, a,
+                                         method=WorldModel.reward).sum()
+    assert float(jnp.abs(jax.grad(reward)(jnp.zeros((12, A)))).sum()) > 0
+    with pytest.raises(ValueError, match="reward_action=True"):
+        agent.model.apply(state.wm_params, feat, task, method=WorldModel.reward)
+    # the diagnostics see the direct path: the reward part of dJ/da is nonzero at once
+    out = jax.jit(lambda k: losses.action_gradients(
+        state.actor_params, state.wm_params, state.target_params, start, task, k, cfg=c,
+        model=agent.model, actor=agent.actor, critic=agent.critic))(jax.random.PRNGKey(3))
+    assert float(out["imag_grad_reward"]) > 0 and float(out["imag_grad_value"]) > 0
+    assert all(-1.0 <= float(out[k]) <= 1.0 for k in
+               ("imag_outward", "imag_outward_reward", "imag_outward_value"))
+
+
+def test_action_gradient_split_adds_up_to_the_whole(setup):
+    """The reward and value parts are the gradients of the two halves of V_lambda: with the
+    values stop-gradient (or the rewards), computed here the long way, by two grads."""
+    cfg, agent, state, start, task = setup
+    kw = dict(cfg=cfg, model=agent.model, actor=agent.actor, critic=agent.critic)
+    key = jax.random.PRNGKey(4)
+    zero = jnp.zeros((cfg.horizon, 12, A))
+
+    def part(delta, split):
+        ro = losses.imagined_returns(state.actor_params, state.wm_params, state.target_params,
+                                     start, task, key, delta=delta, split=split, **kw)
+        return jnp.mean(ro.weight * ro.returns)
+
+    g_r = jax.grad(part)(zero, 1.0)[:-1]
+    g_v = jax.grad(part)(zero, 0.0)[:-1]
+    g = jax.grad(lambda d: part(d, None))(zero)[:-1]
+    np.testing.assert_allclose(g_r + g_v, g, rtol=1e-4, atol=1e-9)
+    out = losses.action_gradients(state.actor_params, state.wm_params, state.target_params,
+                                  start, task, key, **kw)
+    np.testing.assert_allclose(out["imag_grad_reward"], jnp.mean(jnp.abs(g_r)), rtol=1e-4)
+    np.testing.assert_allclose(out["imag_grad_value"], jnp.mean(jnp.abs(g_v)), rtol=1e-4)
+
+
+def test_behavior_bundles_set_their_fields_and_bad_values_are_named():
+    for name, fields in BEHAVIORS.items():
+        cfg = experiments.build("halfcheetah", "hip", "tiny", [f"agent.behavior={name}"])
+        assert cfg.agent.behavior == name
+        assert all(getattr(cfg.agent, k) == v for k, v in fields.items())
+        # later overrides refine the bundle; earlier ones are replaced by it
+        later = experiments.build("halfcheetah", "hip", "tiny",
+                                  ["agent.actor_entropy=0.5", f"agent.behavior={name}",
+                                   "agent.return_norm_decay=0.5"])
+        assert later.agent.actor_entropy == fields["actor_entropy"]
+        assert later.agent.return_norm_decay == 0.5
+    for item, name in (("agent.behavior=dreamerv9", "behavior"),
+                       ("agent.actor_dist=gamma", "actor_dist"),
+                       ("agent.actor_grad=both_ways", "actor_grad"),
+                       ("agent.return_norm=minmax", "return_norm"),
+                       ("agent.actor_entropy=-1", "actor_entropy"),
+                       ("agent.actor_grad_mix=1.5", "actor_grad_mix"),
+                       ("agent.return_norm_decay=1", "return_norm_decay"),
+                       ("agent.reward_action=maybe", "reward_action")):
+        with pytest.raises(ValueError, match=name):
+            experiments.build("halfcheetah", "hip", "tiny", [item])
