@@ -132,7 +132,8 @@ def summarise(folder: Path) -> dict | None:
 def write_table(out: Path, variants: list[str]) -> str:
     lines = ["| variant | env steps | seeds | final return (per seed) "
              "| target 0: return, mean abs(a) | target 2: return, mean abs(a) "
-             "| imag abs(a), frac > 0.99 | actor std | outward (value part) | grad value / reward | success | minutes |",
+             "| imag abs(a), frac > 0.99 | actor std | outward (value part) "
+             "| grad value / reward | success | minutes |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for v in variants:
         r = summarise(out / v)
