@@ -13,7 +13,7 @@ import pytest
 
 from hip_jax import experiments
 from hip_jax.config import BEHAVIORS, AgentConfig
-from hip_jax.model import losses
+from hip_jax.model import behavior, losses
 from hip_jax.model.agent import Agent
 from hip_jax.model.rssm import RSSMState, WorldModel
 
@@ -64,13 +64,13 @@ def test_return_normalisation_matches_numpy():
     cfg = dataclasses.replace(AgentConfig.preset("tiny"), return_norm="percentile",
                               return_norm_decay=0.9)
     rng = np.random.default_rng(1)
-    norm = losses.init_norm(cfg)
+    norm = behavior.init_norm(cfg)
     lo = hi = 0.0
     for i in range(4):
         ret = rng.normal(size=(5, 12)) * (10 + 20 * i)
         mask = (rng.uniform(size=12) > 0.3).astype(np.float32)
         share = mask * 12 / mask.sum()
-        scale, norm = losses.return_scale(cfg, norm, jnp.asarray(ret, jnp.float32),
+        scale, norm = behavior.return_scale(cfg, norm, jnp.asarray(ret, jnp.float32),
                                           jnp.asarray(share))
         valid = ret[:, mask > 0]
         lo = 0.9 * lo + 0.1 * np.percentile(valid, 5)
@@ -78,13 +78,14 @@ def test_return_normalisation_matches_numpy():
         np.testing.assert_allclose([norm["lo"], norm["hi"]], [lo, hi], rtol=1e-4)
         np.testing.assert_allclose(scale, max(1.0, hi - lo), rtol=1e-4)
     # no valid start: the statistics stay; tiny returns: the scale is 1
-    same, norm2 = losses.return_scale(cfg, norm, jnp.ones((5, 12)), jnp.zeros(12))
+    same, norm2 = behavior.return_scale(cfg, norm, jnp.ones((5, 12)), jnp.zeros(12))
     np.testing.assert_allclose([norm2["lo"], norm2["hi"]], [norm["lo"], norm["hi"]])
-    s, _ = losses.return_scale(cfg, losses.init_norm(cfg), jnp.full((5, 12), 0.01),
+    s, _ = behavior.return_scale(cfg, behavior.init_norm(cfg), jnp.full((5, 12), 0.01),
                                jnp.ones(12))
     assert float(s) == 1.0
     none = dataclasses.replace(cfg, return_norm="none")
-    assert losses.init_norm(none) == {} and losses.return_scale(none, {}, None, None) == (1.0, {})
+    assert behavior.init_norm(none) == {}
+    assert behavior.return_scale(none, {}, None, None) == (1.0, {})
 
 
 @pytest.fixture(scope="module")

@@ -32,7 +32,7 @@ EXP = "pendulum_2"
 SEEDS = 2
 TASK_KEYS = {"task_r2", "task_r2_in_sample", "task_var_start", "task_var_mid", "task_var_end"}
 EVAL_KEYS = {"eval_return", "eval_return_std", "eval_return_still", "eval_length",
-             "eval_reward_mse"}
+             "eval_reward_mse", "eval_action_abs"}
 
 
 def read(path: Path) -> list[dict]:

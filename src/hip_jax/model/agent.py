@@ -31,7 +31,7 @@ from flax import struct
 from hip_jax import context as ctx
 from hip_jax.checks import check_int
 from hip_jax.config import AgentConfig
-from hip_jax.model import behavior, losses
+from hip_jax.model import behavior
 from hip_jax.model.networks import make_optimizer
 from hip_jax.model.rssm import WorldModel
 from hip_jax.model.task_inference import sample_task
@@ -128,7 +128,7 @@ class Agent:
             jax.tree_util.tree_map(jnp.copy, critic_params),
             self.wm_opt.init(wm_params), self.actor_opt.init(actor_params),
             self.critic_opt.init(critic_params), jnp.zeros((), jnp.int32),
-            losses.init_norm(c))
+            behavior.init_norm(c))
 
     def infer_task(self, wm_params, context: ctx.Context) -> tuple[jax.Array, jax.Array]:
         """(mean, variance) of p(l | C) for ``[..., N, ...]`` contexts (``inferred`` only)."""

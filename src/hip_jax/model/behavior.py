@@ -11,8 +11,9 @@ option) the continuation model's mean, so that predicted terminations end the re
 Actor and critic compute in ``cfg.compute_dtype`` (their outputs, and so the returns and the
 losses, are float32); ``cfg.unroll`` unrolls the imagination and lambda-return scans.
 
-This module holds the actor and critic networks, the lambda-returns and the target critic; the
-actor and value losses built from them are in :mod:`hip_jax.model.losses`.
+This module holds the actor and critic networks, the lambda-returns, the target critic and the
+return normalisation of DreamerV3 (``AgentConfig.return_norm``); the actor and value losses
+built from them are in :mod:`hip_jax.model.losses`.
 """
 
 from __future__ import annotations
@@ -65,3 +66,29 @@ def update_target(target, online, count: jax.Array, cfg: AgentConfig):
         return jax.tree_util.tree_map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)
     copy = count % cfg.target_period == 0
     return jax.tree_util.tree_map(lambda t, o: jnp.where(copy, o, t), target, online)
+
+
+def return_scale(cfg: AgentConfig, norm: dict, returns: jax.Array, share: jax.Array):
+    """DreamerV3's return normalisation (``cfg.return_norm="percentile"``): ``(scale, norm)``
+    with the EMAs of the 5th and 95th percentiles of the returns of the valid starts updated by
+    this batch (decay ``return_norm_decay``; DreamerV3 ``Normalize(impl='perc', rate=0.01,
+    debias=False)`` of ``embodied/jax/utils.py``, starting at 0) and ``scale = max(1, hi -
+    lo)`` of the updated EMAs (DreamerV3 uses the updated statistics, ``limit=1``). Without it
+    ``(1.0, norm)``."""
+    if cfg.return_norm == "none":
+        return 1.0, norm
+    valid = jnp.broadcast_to(share[None] > 0, returns.shape)
+    masked = jnp.where(valid, jax.lax.stop_gradient(returns), jnp.nan)
+    lo, hi = jnp.nanpercentile(masked, jnp.array([5.0, 95.0]))
+    any_valid = jnp.any(valid)
+    d = cfg.return_norm_decay
+    new = dict(lo=jnp.where(any_valid, d * norm["lo"] + (1.0 - d) * lo, norm["lo"]),
+               hi=jnp.where(any_valid, d * norm["hi"] + (1.0 - d) * hi, norm["hi"]))
+    return jnp.maximum(1.0, new["hi"] - new["lo"]), new
+
+
+def init_norm(cfg: AgentConfig) -> dict:
+    """The return-normalisation state of a fresh agent (``AgentState.norm``)."""
+    if cfg.return_norm == "none":
+        return {}
+    return dict(lo=jnp.zeros((), jnp.float32), hi=jnp.zeros((), jnp.float32))

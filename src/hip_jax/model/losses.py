@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from hip_jax.config import AgentConfig
-from hip_jax.model import action_dist
+from hip_jax.model import action_dist, behavior
 from hip_jax.model.behavior import lambda_returns
 from hip_jax.model.networks import Actor, ScalarHead
 from hip_jax.model.rssm import Imagined, RSSMState, WorldModel, features, imagine, model_loss
@@ -118,31 +118,6 @@ def imagined_returns(actor_params, wm_params, target_params, start: RSSMState,
     return Rollout(traj, feat, reward, value, pcont, returns, weight, share)
 
 
-def return_scale(cfg: AgentConfig, norm: dict, returns: jax.Array, share: jax.Array):
-    """DreamerV3's return normalisation (``cfg.return_norm="percentile"``): ``(scale, norm)``
-    with the EMAs of the 5th and 95th percentiles of the returns of the valid starts updated by
-    this batch (decay ``return_norm_decay``; DreamerV3 ``Normalize(impl='perc', rate=0.01,
-    debias=False)`` of ``embodied/jax/utils.py``, starting at 0) and ``scale = max(1, hi -
-    lo)`` of the updated EMAs (DreamerV3 uses the updated statistics, ``limit=1``). Without it
-    ``(1.0, norm)``."""
-    if cfg.return_norm == "none":
-        return 1.0, norm
-    valid = jnp.broadcast_to(share[None] > 0, returns.shape)
-    lo, hi = jnp.nanpercentile(jnp.where(valid, sg(returns), jnp.nan), jnp.array([5.0, 95.0]))
-    any_valid = jnp.any(valid)
-    d = cfg.return_norm_decay
-    new = dict(lo=jnp.where(any_valid, d * norm["lo"] + (1.0 - d) * lo, norm["lo"]),
-               hi=jnp.where(any_valid, d * norm["hi"] + (1.0 - d) * hi, norm["hi"]))
-    return jnp.maximum(1.0, new["hi"] - new["lo"]), new
-
-
-def init_norm(cfg: AgentConfig) -> dict:
-    """The return-normalisation state of a fresh agent (``AgentState.norm``)."""
-    if cfg.return_norm == "none":
-        return {}
-    return dict(lo=jnp.zeros((), jnp.float32), hi=jnp.zeros((), jnp.float32))
-
-
 def policy_objective(kind: str, grad: str, mix: float, entropy_weight: float,
                      returns: jax.Array, baseline: jax.Array, raw: jax.Array, mean: jax.Array,
                      std: jax.Array, scale) -> tuple[jax.Array, dict]:
@@ -181,21 +156,23 @@ def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
     """``-mean(cumulative discount * objective)`` over an imagined rollout.
 
     The objective is V_lambda (Dreamer v1, ``actor_grad="dynamics"``) or the options of
-    :func:`policy_objective`, on returns divided by :func:`return_scale`.
+    :func:`policy_objective`, on returns divided by
+    :func:`hip_jax.model.behavior.return_scale`.
     World-model and target-critic parameters, the start states and ``l`` are stop-gradient: only
     ``actor_params`` receive gradient (the world model, set encoder included, is frozen during
     behaviour learning). ``start`` and ``task`` are flat ``[N, ...]``. ``start_mask`` ``[N]``
     (default all ones): the mean runs over the starts where it is 1 only, so padded rows of
     short episodes neither start a rollout that counts nor enter the critic's loss. ``norm``:
-    ``AgentState.norm`` before this update (default :func:`init_norm`).
+    ``AgentState.norm`` before this update (default
+    :func:`hip_jax.model.behavior.init_norm`).
     """
     # REINFORCE alone needs no gradient through the imagined actions
     imag_params = sg(actor_params) if cfg.actor_grad == "reinforce" else actor_params
     ro = imagined_returns(imag_params, wm_params, target_params, start, task, key, cfg=cfg,
                           model=model, actor=actor, critic=critic, start_mask=start_mask)
     traj, returns, weight, share = ro.traj, ro.returns, ro.weight, ro.share
-    norm = init_norm(cfg) if norm is None else norm
-    scale, norm = return_scale(cfg, norm, returns, share)
+    norm = behavior.init_norm(cfg) if norm is None else norm
+    scale, norm = behavior.return_scale(cfg, norm, returns, share)
     start_feat = sg(features(start))
     extra = {}
     if cfg.actor_grad == "dynamics" and cfg.actor_entropy == 0:
