@@ -95,6 +95,22 @@ def random_batch(key, b=TINY.batch_size, length=TINY.seq_len, n=TINY.context_siz
         ctx_next_obs=nrm(ks[7], (b, n, OBS)), ctx_mask=jnp.ones((b, n)).at[0, :3].set(0.0))
 
 
+def behaviour_setup(n: int = 12):
+    """The behaviour tests' tiny HiP-Dreamer (obs 5, action 2), its fresh state and ``n``
+    random imagination starts with a random ``l``: ``(cfg, agent, state, start, task)``."""
+    from hip_jax.model.agent import Agent
+    from hip_jax.model.rssm import RSSMState
+
+    agent = Agent(TINY, OBS, A)
+    state = agent.init(jax.random.PRNGKey(0))
+    ks = jax.random.split(jax.random.PRNGKey(1), 4)
+    s, d = TINY.stoch_size, TINY.deter_size
+    start = RSSMState(jax.random.normal(ks[0], (n, s)), jnp.ones((n, s)),
+                      jax.random.normal(ks[1], (n, s)), jnp.tanh(jax.random.normal(ks[2], (n, d))))
+    task = jax.random.normal(ks[3], (n, TINY.latent_task_size))
+    return TINY, agent, state, start, task
+
+
 def limit_params(env):
     """Env i puts one family at its range limits, the others nominal: wind -10 N on every
     component, then +-10 N with random signs; joint -20 / +20 Nm, mass 0.1 / 2.5 on every body,

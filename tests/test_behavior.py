@@ -6,11 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import behaviour_setup
 
 from hip_jax.config import AgentConfig
 from hip_jax.model import behavior, losses
 from hip_jax.model.agent import Agent
-from hip_jax.model.rssm import RSSMState, WorldModel
+from hip_jax.model.rssm import WorldModel
 
 OBS, A = 5, 2
 
@@ -40,15 +41,7 @@ def test_lambda_returns_match_a_python_loop():
 
 @pytest.fixture(scope="module")
 def actor_setup():
-    cfg = AgentConfig.preset("tiny")
-    agent = Agent(cfg, OBS, A)
-    state = agent.init(jax.random.PRNGKey(0))
-    n = 12
-    ks = jax.random.split(jax.random.PRNGKey(1), 4)
-    s, d = cfg.stoch_size, cfg.deter_size
-    start = RSSMState(jax.random.normal(ks[0], (n, s)), jnp.ones((n, s)),
-                      jax.random.normal(ks[1], (n, s)), jnp.tanh(jax.random.normal(ks[2], (n, d))))
-    task = jax.random.normal(ks[3], (n, cfg.latent_task_size))
+    cfg, agent, state, start, task = behaviour_setup()
 
     def loss(actor_p, wm_p, target_p, start, task):
         return losses.actor_loss(actor_p, wm_p, target_p, start, task, jax.random.PRNGKey(2),

@@ -132,7 +132,7 @@ def policy_objective(kind: str, grad: str, mix: float, entropy_weight: float,
     ``entropy_weight * H(pi)``.
     """
     metrics = {}
-    objective = returns if isinstance(scale, float) and scale == 1.0 else returns / scale
+    objective = returns / scale  # exact when scale is 1
     if grad != "dynamics":
         adv = sg((returns - baseline) / scale)
         score = action_dist.log_prob(kind, sg(raw), mean, std) * adv
