@@ -1,10 +1,13 @@
-"""hip_jax.training.checkpoint: bit-exact round trips, pruning, and survival of a process killed
-mid-save."""
+"""hip_jax.training.checkpoint: bit-exact round trips, pruning, survival of a process killed
+mid-save, and damaged checkpoints (a truncated file, a missing item, overwritten bytes) detected
+and skipped for the one before."""
 
 from __future__ import annotations
 
+import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,7 +20,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax.training.checkpoint import Checkpointer
+from hip_jax.training.checkpoint import (
+    CheckpointCorruptError,
+    Checkpointer,
+    CorruptCheckpointWarning,
+    NoUsableCheckpointError,
+)
 
 
 @flax.struct.dataclass
@@ -244,3 +252,99 @@ def test_process_killed_mid_save_leaves_previous_checkpoint_restorable(tmp_path)
         _assert_bit_exact(state, _expected(latest + 1))
         break
     assert mid_save_kills >= 1, "no kill landed inside a save; the writer is too fast"
+
+
+# ------------------------------------------------------------------ damaged checkpoints
+def _small(step: int) -> dict:
+    rng = np.random.default_rng(step)
+    return {"w": jnp.asarray(rng.standard_normal(4000, dtype=np.float32)),
+            "buf": rng.standard_normal(300), "key": jax.random.key(step), "n": step}
+
+
+def _two_steps(directory) -> Checkpointer:
+    ck = Checkpointer(directory, max_to_keep=3, async_save=False)
+    for step in (1, 2):
+        ck.save(step, _small(step), {"step": step})
+    return ck
+
+
+def _largest_file(folder):
+    files = [os.path.join(d, f) for d, _, names in os.walk(folder) for f in names]
+    return max(files, key=os.path.getsize)
+
+
+def _falls_back_to_step_1(ck, reason: str):
+    with pytest.warns(CorruptCheckpointWarning, match=f"{ck.directory}/2: .*{reason}"):
+        step, state, meta, damaged = ck.restore_latest_valid(_small(0))
+    assert (step, meta, damaged) == (1, {"step": 1}, [2])
+    _assert_bit_exact(state, _small(1))
+    with pytest.raises(CheckpointCorruptError):  # asked for directly, step 2 is refused
+        ck.restore(2, like=_small(0))
+
+
+def test_a_truncated_file_falls_back_to_the_previous_checkpoint(tmp_path):
+    ck = _two_steps(tmp_path / "ck")
+    path = _largest_file(tmp_path / "ck" / "2" / "state")
+    os.truncate(path, os.path.getsize(path) // 2)
+    _falls_back_to_step_1(ck, "state unreadable")
+
+
+@pytest.mark.parametrize("item", ["state", "metadata"])
+def test_a_missing_item_falls_back_to_the_previous_checkpoint(tmp_path, item):
+    ck = _two_steps(tmp_path / "ck")
+    shutil.rmtree(tmp_path / "ck" / "2" / item)
+    _falls_back_to_step_1(ck, f"{item} unreadable")
+
+
+@pytest.mark.parametrize("how", ["garbage", "another_step"])
+def test_overwritten_bytes_are_caught_by_the_checksums(tmp_path, how):
+    """tensorstore decodes both without an error: only the checksums see the wrong values."""
+    ck = _two_steps(tmp_path / "ck")
+    state = tmp_path / "ck" / "2" / "state"
+    if how == "garbage":
+        path = _largest_file(state)
+        with open(path, "r+b") as f:
+            f.seek(os.path.getsize(path) // 2)
+            f.write(np.random.default_rng(0).bytes(64))
+    else:  # step 1's arrays in place of step 2's: a valid checkpoint with the wrong values
+        shutil.rmtree(state)
+        shutil.copytree(tmp_path / "ck" / "1" / "state", state)
+    _falls_back_to_step_1(ck, r"leaf \['\w+'\] does not match its checksum")
+    # and the metadata item is checked too
+    meta = tmp_path / "ck" / "1" / "metadata" / "metadata"
+    record = json.loads(meta.read_text())
+    record["user"]["step"] = 7
+    meta.write_text(json.dumps(record))
+    with pytest.raises(CheckpointCorruptError, match="metadata does not match its checksum"):
+        ck.restore(1, like=_small(0))
+
+
+def test_no_usable_checkpoint_names_every_step_and_a_damaged_one_can_be_set_aside(tmp_path):
+    ck = _two_steps(tmp_path / "ck")
+    for step in (1, 2):
+        shutil.rmtree(tmp_path / "ck" / str(step) / "state")
+    with pytest.warns(CorruptCheckpointWarning):
+        with pytest.raises(NoUsableCheckpointError, match=r"ck/2: state.*; .*ck/1: state"):
+            ck.restore_latest_valid(_small(0))
+    # set aside (kept for inspection), the step can be saved again
+    assert ck.set_aside(2).endswith("2.corrupt") and ck.all_steps() == [1]
+    ck.save(2, _small(2), {"step": 2})
+    state, meta = ck.restore(2, like=_small(0))
+    _assert_bit_exact(state, _small(2))
+    assert sorted(os.listdir(tmp_path / "ck")) == ["1", "2", "2.corrupt"]
+    with pytest.raises(FileNotFoundError):
+        Checkpointer(tmp_path / "empty").restore_latest_valid(_small(0))
+
+
+def test_a_checkpoint_without_checksums_still_restores(tmp_path):
+    """Checkpoints written before the checksums existed: no crc32 anywhere in the metadata."""
+    ck = _two_steps(tmp_path / "ck")
+    meta = tmp_path / "ck" / "2" / "metadata" / "metadata"
+    record = json.loads(meta.read_text())
+    del record["crc32"]
+    for m in record["manifest"]:
+        m.pop("crc32", None)
+    meta.write_text(json.dumps(record))
+    step, state, user, damaged = ck.restore_latest_valid(_small(0))
+    assert (step, user, damaged) == (2, {"step": 2}, [])
+    _assert_bit_exact(state, _small(2))

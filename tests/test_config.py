@@ -39,3 +39,12 @@ def test_config_rejects_bad_values(field, value, allowed):
     with pytest.raises(ValueError, match=field) as err:
         tiny(**{field: value})
     assert repr(value) in str(err.value) and allowed in str(err.value)
+
+
+def test_keep_checkpoints_keeps_one_to_fall_back_to():
+    """A damaged latest checkpoint falls back to the one before: at least two are kept."""
+    from hip_jax.config import TrainConfig
+
+    assert TrainConfig().keep_checkpoints == 3 and TrainConfig(keep_checkpoints=2)
+    with pytest.raises(ValueError, match=r"keep_checkpoints=1 is invalid: allowed an integer >= 2"):
+        TrainConfig(keep_checkpoints=1)

@@ -1,6 +1,6 @@
 """The host loop (hip_jax.training.runner) end to end, on the ``tiny`` preset: runs of every
 agent, logs, determinism, resume, the run folder's checks, non-finite stops, sweeps, a killed
-run.
+run, a run stopped by SIGTERM, a full disk and damaged checkpoints.
 
 Every run here uses the same small shapes (pendulum_2: the DMC pendulum with two skills, so the
 oracle has a task vector; 2 seeds vmapped), so the compiled programs are shared between tests and,
@@ -9,12 +9,15 @@ through the persistent compilation cache, with the command-line subprocesses.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 
 import jax
@@ -31,16 +34,26 @@ EXP = "pendulum_2"
 SEEDS = 2
 
 
+class _Runs(dict):
+    """``runs[agent]``: ``(folder, result, config)`` of one finished tiny run of that agent, made
+    when a test first asks for it (a selection of tests runs only the agents it needs)."""
+
+    def __init__(self, factory):
+        super().__init__()
+        self.factory = factory
+
+    def __missing__(self, agent):
+        folder = self.factory.mktemp(f"run_{agent}")
+        config = experiments.build(EXP, agent, "tiny")
+        result = Run(config, SEEDS, folder, progress=False).execute()
+        self[agent] = (folder, result, config)
+        return self[agent]
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """One finished tiny run per agent, 2 seeds vmapped."""
-    out = {}
-    for agent in experiments.AGENTS:
-        folder = tmp_path_factory.mktemp(f"run_{agent}")
-        config = experiments.build(EXP, agent, "tiny")
-        result = Run(config, SEEDS, folder, progress=False).execute()
-        out[agent] = (folder, result, config)
-    return out
+    return _Runs(tmp_path_factory)
 
 
 @pytest.mark.parametrize("agent", list(experiments.AGENTS))
@@ -223,3 +236,138 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(runs, tmp_path):
             strip(read_metrics(folder / f"seed_{s}" / "metrics.jsonl"))
 
 
+
+
+def _strip(log):
+    return [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
+
+
+def _same_metrics(folder, reference):
+    for s in range(SEEDS):
+        assert _strip(read_metrics(folder / f"seed_{s}" / "metrics.jsonl")) == \
+            _strip(read_metrics(reference / f"seed_{s}" / "metrics.jsonl"))
+
+
+def _steps(folder):
+    return sorted(int(p.name) for p in (folder / "checkpoints").iterdir() if p.name.isdigit())
+
+
+# The command line, with chunk 1's records held until the signal has come: the stop is then at
+# the boundary of chunk 1 however the machine's load delays the signal.
+HOLD_FIRST_CHUNK = textwrap.dedent("""
+    import runpy, sys, time
+    from hip_jax.training import preemption, runner
+    log = runner.log_chunk
+    def held(c, *args):
+        log(c, *args)
+        deadline = time.time() + 300
+        while c == 0 and not preemption._ACTIVE.requested and time.time() < deadline:
+            time.sleep(0.01)
+    runner.log_chunk = held
+    sys.argv[0] = "hip_jax.run"
+    runpy.run_module("hip_jax.run", run_name="__main__")
+""")
+
+
+def test_sigterm_stops_at_a_chunk_boundary_and_the_rerun_gives_the_uninterrupted_metrics(
+        runs, tmp_path):
+    """SIGTERM after the first metrics record: the run checkpoints chunk 1 (checkpoint_every=3
+    would not), says so and exits 143; the same command again finishes it with the metrics of an
+    uninterrupted run."""
+    folder, result, _ = runs["hip"]
+    args = ["--exp", EXP, "--agent", "hip", "--seeds", str(SEEDS), "--preset", "tiny", "--out",
+            str(tmp_path), "--no-progress", "train.checkpoint_every=3"]
+    proc = subprocess.Popen([sys.executable, "-c", HOLD_FIRST_CHUNK, *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    metrics = tmp_path / "seed_0" / "metrics.jsonl"
+    deadline = time.time() + 600
+    while proc.poll() is None and time.time() < deadline and not (
+            metrics.exists() and metrics.read_text()):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=600)[1]
+    assert proc.returncode == 143, err[-3000:]
+    assert "SIGTERM received: stopping after the current chunk" in err
+    assert "stopped by SIGTERM after chunk 1 of 3, checkpoint saved" in err
+    assert "Traceback" not in err
+    assert _steps(tmp_path) == [1] and len(read_metrics(metrics)) == 2
+    assert not (tmp_path / "done.json").exists() and not (tmp_path / "run.lock").exists()
+    again = cli("hip_jax.run", *args)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert json.loads((tmp_path / "done.json").read_text()) == result
+    assert not (tmp_path / "run.lock").exists()  # released on a normal exit too
+    _same_metrics(tmp_path, folder)
+
+
+def test_a_full_disk_and_a_damaged_checkpoint_leave_a_resumable_run(runs, tmp_path, capsys,
+                                                                     monkeypatch):
+    """The disk fills up while chunk 2's metrics are written (half a line lands), then while
+    chunk 3's checkpoint is saved: each time the command stops with exit code 4 and a message,
+    the checkpoints and metrics before intact. Then the latest checkpoint (chunk 2) is damaged:
+    the rerun warns, sets it aside, resumes from chunk 1, and ends with the uninterrupted
+    metrics."""
+    from hip_jax.training import run_folder
+    from hip_jax.training.checkpoint import Checkpointer, CorruptCheckpointWarning
+
+    folder, result, _ = runs["hip"]
+    args = ["--exp", EXP, "--agent", "hip", "--seeds", str(SEEDS), "--preset", "tiny", "--out",
+            str(tmp_path), "--no-progress"]
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    append = run_folder.append_metrics
+
+    def append_until_full(path, records):
+        records = list(records)
+        if records[0]["epoch"] == 3 and "seed_1" in str(path):
+            with open(path, "a") as f:
+                f.write(json.dumps(records[0])[:20])
+            raise full
+        append(path, records)
+
+    with monkeypatch.context() as m:
+        m.setattr(run_folder, "append_metrics", append_until_full)
+        assert run_command.main(args) == 4
+    err = capsys.readouterr().err
+    assert "error: " in err and "writing metrics" in err and "No space left" in err
+    assert "last complete checkpoint: chunk 1" in err and "rerun the same command" in err
+    assert _steps(tmp_path) == [1] and not (tmp_path / "run.lock").exists()
+    assert read_metrics(tmp_path / "seed_1" / "metrics.jsonl")[-1]["epoch"] == 2
+
+    save = Checkpointer.save
+
+    def save_until_full(self, step, *a, **k):
+        if step == 3:
+            raise full
+        return save(self, step, *a, **k)
+
+    with monkeypatch.context() as m:
+        m.setattr(Checkpointer, "save", save_until_full)
+        assert run_command.main(args) == 4
+    err = capsys.readouterr().err
+    assert "writing a checkpoint" in err and "last complete checkpoint: chunk 2" in err
+    assert _steps(tmp_path) == [1, 2]
+
+    state = tmp_path / "checkpoints" / "2" / "state"
+    data = max((p for p in state.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    with open(data, "r+b") as f:
+        f.seek(data.stat().st_size // 2)
+        f.write(bytes(range(256)) * 4)
+    with pytest.warns(CorruptCheckpointWarning, match="checkpoints/2: "):
+        assert run_command.main(args) == 0
+    assert (tmp_path / "checkpoints" / "2.corrupt").is_dir() and _steps(tmp_path) == [1, 2, 3]
+    assert json.loads((tmp_path / "done.json").read_text()) == result
+    _same_metrics(tmp_path, folder)
+
+
+def test_a_run_without_a_usable_checkpoint_exits_2(runs, tmp_path, capsys):
+    folder, _, _ = runs["hip"]
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    (copy / "done.json").unlink()
+    for step in _steps(copy):
+        shutil.rmtree(copy / "checkpoints" / str(step) / "state")
+    with pytest.warns(UserWarning), pytest.raises(SystemExit) as exit_:
+        run_command.main(["--exp", EXP, "--seeds", str(SEEDS), "--preset", "tiny", "--out",
+                          str(copy), "--no-progress"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.startswith("error: no usable checkpoint in "), err
+    assert "delete" in err and not (copy / "run.lock").exists()

@@ -248,9 +248,17 @@ def behavior_fields(name: Any) -> dict[str, Any]:
     return {**BEHAVIORS[name], "behavior": name}
 
 
+INT_MAX = 2**31 - 1  # counts and sizes are 32-bit integers on the device and in MuJoCo
+
+
 def _int(config: Any, name: str, low: int, allowed: str | None = None) -> None:
-    """Validate the integer field ``name`` of ``config`` (and store it as a Python int)."""
-    value = check_int(f"{type(config).__name__}.{name}", getattr(config, name), low, allowed)
+    """Validate the integer field ``name`` of ``config`` (``low`` to :data:`INT_MAX`) and store
+    it as a Python int."""
+    where = f"{type(config).__name__}.{name}"
+    value = check_int(where, getattr(config, name), low, allowed)
+    if value > INT_MAX:
+        raise ValueError(f"{where}={value!r} is invalid: allowed at most {INT_MAX} (a 32-bit "
+                         "integer)")
     object.__setattr__(config, name, value)
 
 
@@ -397,8 +405,9 @@ class TrainConfig:
     data would never show the policy at work; evaluation never takes random actions.
     episode_length: environment steps per episode, 0 = the environment's (1,000).
     replay_steps: replay capacity in rows (agent steps plus one row per episode start) per
-    environment, 0 = the whole run's. checkpoint_every: chunks between checkpoints;
-    keep_checkpoints: how many are kept.
+    environment, 0 = the whole run's. checkpoint_every: chunks between checkpoints (a run
+    stopped by SIGTERM or SIGINT checkpoints the chunk it stops at too); keep_checkpoints: how
+    many are kept, at least 2, so that a damaged latest one falls back to the one before.
     """
 
     num_envs: int = 1
@@ -417,8 +426,10 @@ class TrainConfig:
 
     def __post_init__(self):
         for name in ("num_envs", "train_steps", "seed_steps", "env_steps", "eval_every",
-                     "eval_episodes", "checkpoint_every", "keep_checkpoints"):
+                     "eval_episodes", "checkpoint_every"):
             _int(self, name, 1)
+        _int(self, "keep_checkpoints", 2, "an integer >= 2 (a damaged latest checkpoint falls "
+             "back to the one before)")
         for name in ("epoch_steps", "episode_length", "replay_steps"):
             _int(self, name, 0)
         if self.eval_tasks not in EVAL_TASKS:

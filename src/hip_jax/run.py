@@ -7,6 +7,11 @@
 Overrides are ``key=value`` with ``section.field`` keys (``env.``, ``agent.``, ``train.``) or a bare
 field name when it is unique. A bad experiment, agent, preset, field or value is reported before
 anything compiles, with what is allowed, and exits with code 2.
+
+Exit codes: 0 done; 2 bad input, or a run folder that cannot be used (another config, in use by
+another process, cannot be created or written, no readable checkpoint); 3 a non-finite loss or
+parameter; 4 a write failed (a full disk): rerun to resume; 143 / 130 stopped by SIGTERM / SIGINT
+at a chunk boundary with a checkpoint: rerun to resume (a second signal stops at once).
 """
 
 from __future__ import annotations
@@ -116,20 +121,35 @@ def main(argv=None) -> int:
                   progress=not args.no_progress)
     except ValueError as err:
         fail(str(err))
-    from hip_jax.training.runner import NonFiniteError, RunFolderError
-
     print(f"run folder: {out}  (exp={args.exp} agent={args.agent} seeds={args.seeds} "
           f"preset={args.preset})", flush=True)
-    try:
-        result = run.execute()
-    except NonFiniteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 3
-    except RunFolderError as err:  # not ValueError: JAX's runtime errors are ValueErrors too
-        fail(str(err))
+    result = execute(run)
+    if isinstance(result, int):
+        return result
     print("final evaluation return per seed:",
           ", ".join(f"{r:.1f}" for r in result["final_eval_return"]))
     return 0
+
+
+def execute(run) -> dict | int:
+    """``run.execute()``'s result, or the command's exit code of a run that stopped early (the
+    module docstring lists them), its message printed on stderr; a run folder that cannot be
+    used exits here with code 2 (:func:`fail`)."""
+    from hip_jax.training.runner import NonFiniteError, Preempted, RunFolderError, RunWriteError
+
+    try:
+        return run.execute()
+    except Preempted as err:
+        print(f"hip_jax: {err}", file=sys.stderr, flush=True)
+        return err.exit_code
+    except NonFiniteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 3
+    except RunWriteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 4
+    except RunFolderError as err:  # not ValueError: JAX's runtime errors are ValueErrors too
+        fail(str(err))
 
 
 if __name__ == "__main__":

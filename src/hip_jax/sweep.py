@@ -8,18 +8,23 @@ Each agent runs its seeds vmapped in one compiled program (:mod:`hip_jax.trainin
 (evaluation return against environment steps: interquartile mean over seeds with a 95%
 stratified-bootstrap band) and ``OUT/final_table.md`` (IQM, mean, median with 95% CIs) are
 written. Running the same command again skips finished agents and resumes unfinished ones from
-their last checkpoint. Overrides (``key=value``) apply to every agent.
+their last checkpoint. Overrides (``key=value``) apply to every agent. Exit codes as
+``python -m hip_jax.run``'s (3 when an agent's run went non-finite, the others run on); SIGTERM or
+SIGINT stop the sweep at the next chunk boundary of the run in progress (143 / 130) and no later
+agent starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
 from hip_jax import experiments
 from hip_jax.run import (
     add_distributed_args,
+    execute,
     fail,
     initialize_distributed,
     select_devices,
@@ -48,7 +53,11 @@ def main(argv=None) -> int:
         agents = tuple(a for a in (args.agents.split(",") if args.agents else exp.agents) if a)
         for a in agents:
             if a not in experiments.AGENTS:
-                raise ValueError(f"unknown agent {a!r}: allowed {list(experiments.AGENTS)}")
+                raise ValueError(f"--agents: unknown agent {a!r}: allowed "
+                                 f"{list(experiments.AGENTS)}")
+        if not agents:
+            raise ValueError(f"--agents={args.agents!r} is invalid: allowed a comma-separated "
+                             f"list of {list(experiments.AGENTS)}")
         if args.seeds < 1:
             raise ValueError(f"--seeds={args.seeds} is invalid: allowed an integer >= 1")
         configs = {a: experiments.build(args.exp, a, args.preset, args.overrides) for a in agents}
@@ -64,20 +73,25 @@ def main(argv=None) -> int:
     except ValueError as err:
         fail(str(err))
     from hip_jax.report.plots import make_report
-    from hip_jax.training.runner import NonFiniteError, RunFolderError
+    from hip_jax.training import preemption
 
     failed = []
-    for agent, run in runs.items():
-        print(f"[sweep] {args.exp}: agent {agent}, {args.seeds} seeds -> {run.run_dir}", flush=True)
-        try:
-            result = run.execute()
-            print(f"[sweep] {agent}: final evaluation return per seed "
-                  + ", ".join(f"{r:.1f}" for r in result["final_eval_return"]), flush=True)
-        except NonFiniteError as err:
-            print(f"error: {err}", file=sys.stderr)
-            failed.append(agent)
-        except RunFolderError as err:
-            fail(str(err))
+    with preemption.catch_signals() as stop:  # one set of handlers for every run of the sweep
+        for agent, run in runs.items():
+            if stop.requested:  # between two runs: the finished ones are checkpointed
+                print(f"hip_jax: stopped by {signal.Signals(stop.signum).name} before agent "
+                      f"{agent}: rerun the same command to resume", file=sys.stderr)
+                return preemption.exit_code(stop.signum)
+            print(f"[sweep] {args.exp}: agent {agent}, {args.seeds} seeds -> {run.run_dir}",
+                  flush=True)
+            result = execute(run)
+            if result == 3:  # non-finite: the other agents may still run
+                failed.append(agent)
+            elif isinstance(result, int):  # preempted (128 + signal) or a failed write (4)
+                return result
+            else:
+                print(f"[sweep] {agent}: final evaluation return per seed "
+                      + ", ".join(f"{r:.1f}" for r in result["final_eval_return"]), flush=True)
     import jax
 
     if jax.process_index() == 0:  # several hosts: process 0 writes the report

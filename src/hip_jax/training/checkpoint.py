@@ -23,13 +23,27 @@ and rebuilds each leaf as the template's kind: typed PRNG keys (``jax.random.key
 keys as arrays, NumPy arrays as NumPy arrays, JAX arrays on the template's sharding (or the default
 device), Python and NumPy scalars as scalars of the same type. Zero-size leaves, which orbax
 refuses to write, are kept in the manifest only.
+
+Damaged checkpoints: the manifest also holds the CRC-32 of every leaf's bytes as saved (of the
+host copy; leaves spread over several processes, which no process sees whole, have none), and
+the metadata item the CRC-32 of its own content. :meth:`Checkpointer.restore` raises
+:class:`CheckpointCorruptError` when orbax cannot read a step (a truncated or missing file, a
+missing item) or when a restored value does not match its checksum (tensorstore may decode
+overwritten bytes without an error), never returning wrong values;
+:meth:`Checkpointer.restore_latest_valid` then falls back to the step before, warning
+(:class:`CorruptCheckpointWarning`) with the step's folder and the reason, and
+:meth:`Checkpointer.set_aside` renames a damaged step to ``<step>.corrupt`` (kept for inspection,
+ignored by orbax) so that the run can save that step again. Checkpoints written before the
+checksums existed restore as before, unverified.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+import warnings
+import zlib
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
@@ -39,7 +53,20 @@ import orbax.checkpoint as ocp
 
 from hip_jax.checks import check_int
 
-__all__ = ["Checkpointer"]
+__all__ = ["CheckpointCorruptError", "Checkpointer", "CorruptCheckpointWarning",
+           "NoUsableCheckpointError"]
+
+
+class CheckpointCorruptError(RuntimeError):
+    """A checkpoint step cannot be read whole, or its values do not match their checksums."""
+
+
+class NoUsableCheckpointError(CheckpointCorruptError):
+    """Every checkpoint step on disk is damaged."""
+
+
+class CorruptCheckpointWarning(UserWarning):
+    """A damaged checkpoint step was skipped for an earlier one."""
 
 _STATE, _META = "state", "metadata"
 
@@ -115,6 +142,18 @@ def _stored(leaf: Any) -> Any:
     if isinstance(leaf, (jax.Array, np.ndarray)):
         return leaf
     return np.asarray(leaf)
+
+
+def _crc(value: Any) -> int | None:
+    """CRC-32 of the bytes of a stored array (None for an array no process sees whole)."""
+    if isinstance(value, jax.Array) and not value.is_fully_addressable:
+        return None
+    array = np.ascontiguousarray(np.asarray(value)).reshape(-1)
+    return zlib.crc32(array.view(np.uint8))
+
+
+def _json_crc(content: Any) -> int:
+    return zlib.crc32(json.dumps(content, sort_keys=True).encode())
 
 
 def _json_default(x: Any) -> Any:
@@ -208,15 +247,16 @@ class Checkpointer:
             raise ValueError(f"metadata is not JSON serialisable: {err}") from None
         leaves = jax.tree_util.tree_leaves(state)
         manifest = _manifest(state)
-        arrays = {
-            f"leaf_{i:06d}": _stored(leaf)
-            for i, (leaf, m) in enumerate(zip(leaves, manifest, strict=True))
-            if int(np.prod(m["shape"])) > 0
-        }
+        arrays = {}
+        for i, (leaf, m) in enumerate(zip(leaves, manifest, strict=True)):
+            if int(np.prod(m["shape"])) > 0:
+                arrays[f"leaf_{i:06d}"] = _stored(leaf)
+                m["crc32"] = _crc(arrays[f"leaf_{i:06d}"])
+        content = {"user": user, "manifest": manifest}
         args = ocp.args.Composite(
             **{
                 _STATE: ocp.args.StandardSave(arrays),
-                _META: ocp.args.JsonSave({"user": user, "manifest": manifest}),
+                _META: ocp.args.JsonSave({**content, "crc32": _json_crc(content)}),
             }
         )
         if not self._manager.save(step, args=args, force=True):
@@ -255,9 +295,16 @@ class Checkpointer:
         elif step not in steps:
             raise ValueError(f"step={step!r} has no complete checkpoint; available: {steps}")
         self._manager.reload()
-        saved = self._manager.restore(
-            step, args=ocp.args.Composite(**{_META: ocp.args.JsonRestore()})
-        )[_META]
+        where = os.path.join(self.directory, str(step))
+        try:
+            saved = self._manager.restore(
+                step, args=ocp.args.Composite(**{_META: ocp.args.JsonRestore()})
+            )[_META]
+            content = {"user": saved["user"], "manifest": saved["manifest"]}
+        except Exception as err:  # a missing or unreadable item or file
+            raise CheckpointCorruptError(f"{where}: metadata unreadable: {_short(err)}") from err
+        if "crc32" in saved and saved["crc32"] != _json_crc(content):
+            raise CheckpointCorruptError(f"{where}: metadata does not match its checksum")
         leaves, treedef = jax.tree_util.tree_flatten(like)
         _check_template(_manifest(like), saved["manifest"], step)
         targets = {}
@@ -273,11 +320,74 @@ class Checkpointer:
             targets[f"leaf_{i:06d}"] = jax.ShapeDtypeStruct(shape, dtype, sharding=sharding)
         arrays = {}
         if targets:
-            arrays = self._manager.restore(
-                step, args=ocp.args.Composite(**{_STATE: ocp.args.StandardRestore(targets)})
-            )[_STATE]
+            try:
+                arrays = self._manager.restore(
+                    step, args=ocp.args.Composite(**{_STATE: ocp.args.StandardRestore(targets)})
+                )[_STATE]
+            except Exception as err:  # truncated, missing or undecodable array files
+                raise CheckpointCorruptError(f"{where}: state unreadable: {_short(err)}") from err
+        for i, m in enumerate(saved["manifest"]):
+            value = arrays.get(f"leaf_{i:06d}")
+            expected = m.get("crc32")  # absent in checkpoints older than the checksums
+            if value is not None and expected is not None:
+                got = _crc(value)
+                if got is not None and got != expected:
+                    raise CheckpointCorruptError(
+                        f"{where}: leaf {m['path']} does not match its checksum (crc32 {got}, "
+                        f"saved {expected})")
         out = [_rebuild(leaf, arrays.get(f"leaf_{i:06d}")) for i, leaf in enumerate(leaves)]
         return jax.tree_util.tree_unflatten(treedef, out), saved["user"]
+
+    def restore_latest_valid(
+        self, like: Any, agree: Callable[[bool], bool] | None = None
+    ) -> tuple[int, Any, dict, list[int]]:
+        """``(step, state, metadata, damaged)``: the latest step that restores whole and matches
+        its checksums, and the later steps skipped as damaged (each named in a
+        :class:`CorruptCheckpointWarning`). :class:`NoUsableCheckpointError` when none is usable,
+        ``FileNotFoundError`` when there is no checkpoint at all.
+
+        ``agree(ok) -> bool``: with several processes, whether every process restored the step
+        (each reads its own part of it); the default trusts this process alone.
+        """
+        steps = self.all_steps()
+        if not steps:
+            raise FileNotFoundError(f"no complete checkpoint in {self.directory!r}")
+        damaged, reasons = [], []
+        for step in reversed(steps):
+            try:
+                state, meta = self.restore(step, like=like)
+                ok, reason = True, ""
+            except CheckpointCorruptError as err:
+                ok, reason = False, str(err)
+            if agree is not None:
+                ok = agree(ok)
+                reason = reason or f"{self.directory}/{step}: another process could not read it"
+            if ok:
+                return step, state, meta, damaged
+            warnings.warn(f"damaged checkpoint skipped: {reason}", CorruptCheckpointWarning,
+                          stacklevel=2)
+            damaged.append(step)
+            reasons.append(reason)
+        raise NoUsableCheckpointError(
+            f"no usable checkpoint in {self.directory}: " + "; ".join(reasons))
+
+    def set_aside(self, step: int) -> str:
+        """Rename the (damaged) folder of ``step`` to ``<step>.corrupt`` (``.corrupt.<n>`` if
+        taken): kept for inspection, no longer a step, so that ``step`` can be saved again."""
+        if self.read_only:
+            raise ValueError(f"set_aside(step={step}) on a read_only Checkpointer")
+        source = os.path.join(self.directory, str(step))
+        target, n = f"{source}.corrupt", 1
+        while os.path.exists(target):
+            target, n = f"{source}.corrupt.{n}", n + 1
+        os.rename(source, target)
+        self._manager.reload()
+        return target
+
+
+def _short(err: BaseException, limit: int = 300) -> str:
+    text = f"{type(err).__name__}: {err}".replace("\n", " ")
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def _check_template(have: list[dict], saved: list[dict], step: int) -> None:

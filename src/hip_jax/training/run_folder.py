@@ -12,6 +12,8 @@ A run folder holds one agent of one experiment with its seeds vmapped in one pro
                                         (hip_jax.report.latents.save_latents; drawn by
                                         ``python -m hip_jax.latents RUN_DIR``)
     RUN_DIR/done.json                   written when the last chunk is finished
+    RUN_DIR/run.lock                    while a process writes the folder (its pid and host;
+                                        hip_jax.training.run_lock)
 
 :mod:`hip_jax.training.runner` writes it; the runner (to resume), the reports
 (:mod:`hip_jax.report.plots`) and the tests read it, all through this module. Host-side
@@ -26,6 +28,13 @@ import os
 import warnings
 from collections.abc import Iterable
 from pathlib import Path
+
+
+class RunFolderError(ValueError):
+    """The run folder cannot be used: it holds another run (a different config, number of seeds
+    or format), another process writes it, it cannot be created or written, or none of its
+    checkpoints can be read."""
+
 
 CONFIG = "config.json"
 DONE = "done.json"
@@ -69,16 +78,57 @@ def read_metrics(path: str | os.PathLike) -> list[dict]:
 
 
 def append_metrics(path: str | os.PathLike, records: Iterable[dict]) -> None:
+    """Append ``records`` in one write, flushed to the disk before returning (so a checkpoint
+    saved afterwards never gets ahead of the metrics it follows). A process killed mid-write
+    leaves at most a partial last line, which :func:`read_metrics` skips and
+    :func:`truncate_metrics` drops."""
     with open(path, "a") as f:
         f.write("".join(json.dumps(r) + "\n" for r in records))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def write_atomic(path: str | os.PathLike, text: str) -> None:
+    """Replace ``path`` by ``text`` at once: a temporary file beside it, flushed to the disk, then
+    renamed over it (a process killed meanwhile leaves the old file or the new one, never a
+    mixture; at most a stray ``.<name>.<pid>.tmp``)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    try:  # the rename itself, durable
+        fd = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def truncate_metrics(path: str | os.PathLike, epochs: int) -> None:
-    """Keep the records of the first ``epochs`` epochs (a resumed run recomputes the rest)."""
+    """Keep the records of the first ``epochs`` epochs (a resumed run recomputes the rest), once
+    each, and drop a partial last line; the file is replaced atomically (:func:`write_atomic`)."""
     path = Path(path)
     if path.exists():
-        kept = [r for r in read_metrics(path) if r.get("epoch", 0) <= epochs]
-        path.write_text("".join(json.dumps(r) + "\n" for r in kept))
+        kept, seen = [], set()
+        for r in read_metrics(path):
+            epoch = r.get("epoch", 0)
+            if epoch <= epochs and epoch not in seen:
+                seen.add(epoch)
+                kept.append(r)
+        text = "".join(json.dumps(r) + "\n" for r in kept)
+        if text != path.read_text(encoding="utf-8", errors="replace"):
+            write_atomic(path, text)
 
 
 def last_eval(path: str | os.PathLike) -> float:
@@ -90,8 +140,15 @@ def last_eval(path: str | os.PathLike) -> float:
 def read_json(run_dir: str | os.PathLike, name: str) -> dict | None:
     """``RUN_DIR/<name>`` (:data:`CONFIG` or :data:`DONE`), or None when it does not exist."""
     path = Path(run_dir) / name
-    return json.loads(path.read_text()) if path.exists() else None
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except ValueError as err:  # written by a version whose writes were not atomic
+        raise RunFolderError(f"{path} is damaged ({err}): delete it (done.json) or the run "
+                             "folder (config.json)") from None
 
 
 def write_json(run_dir: str | os.PathLike, name: str, record: dict, **kwargs) -> None:
-    (Path(run_dir) / name).write_text(json.dumps(record, **kwargs))
+    """Write ``RUN_DIR/<name>`` atomically (:func:`write_atomic`)."""
+    write_atomic(Path(run_dir) / name, json.dumps(record, **kwargs))

@@ -9,10 +9,18 @@ diagnostics of :mod:`hip_jax.training.diagnostics`: ``eval_reward_mse``, and for
 ``null`` for them.
 
 Running again on an existing folder resumes from its last complete checkpoint (metrics written
-after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would). A
+after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would; a
+damaged latest checkpoint is skipped for the one before, :mod:`hip_jax.training.checkpoint`). A
 non-finite loss or parameter stops the run with :class:`NonFiniteError` naming the quantity, the
-seed and the epoch. Seeds may be placed on a mesh over several devices (``devices``), of one host
-or, after ``jax.distributed.initialize()``, of several: every process then runs this same code on
+seed and the epoch. Long runs: SIGTERM or SIGINT stop it at the next chunk boundary with a
+checkpoint, raising :class:`~hip_jax.training.preemption.Preempted`
+(:mod:`hip_jax.training.preemption`); one process at a time writes a run folder
+(:mod:`hip_jax.training.run_lock`); a folder that cannot be created or written is refused
+before anything compiles (:class:`RunFolderError`), and a failed write (a full disk) stops the
+run with :class:`RunWriteError`, every earlier checkpoint and metric intact.
+
+Seeds may be placed on a mesh over several devices (``devices``), of one host or, after
+``jax.distributed.initialize()``, of several: every process then runs this same code on
 its share of the seeds, the metrics are gathered to every process, process 0 writes the logs,
 and all processes write the (global) checkpoint together through orbax. The run folder must be
 on a file system all hosts share.
@@ -20,6 +28,7 @@ on a file system all hosts share.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import json
@@ -31,17 +40,30 @@ import numpy as np
 
 from hip_jax.checks import check_int
 from hip_jax.config import Config
-from hip_jax.training import run_folder
-from hip_jax.training.checkpoint import Checkpointer
+from hip_jax.training import preemption, run_folder, run_lock
+from hip_jax.training.checkpoint import Checkpointer, NoUsableCheckpointError
+from hip_jax.training.preemption import Preempted
+from hip_jax.training.run_folder import RunFolderError
+from hip_jax.training.run_log import (
+    close_quietly,
+    first_nonfinite,
+    log_chunk,
+    progress,
+    task_level_metrics,
+    tensorboard,
+)
 from hip_jax.training.trainer import Trainer
+
+__all__ = ["NonFiniteError", "Preempted", "Run", "RunFolderError", "RunWriteError",
+           "first_nonfinite", "task_level_metrics"]
 
 
 class NonFiniteError(RuntimeError):
     """A loss, metric or parameter became NaN or infinite."""
 
 
-class RunFolderError(ValueError):
-    """The run folder holds another run (a different config, number of seeds or format)."""
+class RunWriteError(RuntimeError):
+    """Writing the run folder failed (a full disk, an I/O error): the run stopped there."""
 
 
 FOLDER_FORMAT = run_folder.FORMAT
@@ -101,22 +123,6 @@ def _mesh_sharding(devices, seeds: int):
         raise ValueError(f"seeds={seeds} is invalid on {len(devices)} devices: allowed a "
                          f"multiple of {len(devices)}")
     return NamedSharding(Mesh(np.array(devices), ("seed",)), PartitionSpec("seed"))
-
-
-def first_nonfinite(epoch_metrics: dict, first_epoch: int) -> str | None:
-    """A message naming the first non-finite quantity (by epoch, then seed), or None."""
-    names = sorted(epoch_metrics)
-    values = {k: np.asarray(epoch_metrics[k]) for k in names}  # [S, K]
-    seeds, epochs = values[names[0]].shape[:2]
-    for e in range(epochs):
-        for s in range(seeds):
-            if "params_finite" in values and values["params_finite"][s, e] < 1:
-                return (f"non-finite parameter (world model, actor or critic) at epoch "
-                        f"{first_epoch + e + 1}, seed {s}")
-            for k in names:
-                if not np.isfinite(values[k][s, e]):
-                    return f"non-finite {k} at epoch {first_epoch + e + 1}, seed {s}"
-    return None
 
 
 @dataclasses.dataclass
@@ -181,15 +187,94 @@ class Run:
             if old.get("config") != record["config"] or old.get("seeds") != self.seeds:
                 raise RunFolderError(f"run folder {self.run_dir} holds a different config or "
                                      "seed count: choose another --out or delete it")
-        run_folder.write_json(self.run_dir, run_folder.CONFIG, record, indent=2, sort_keys=True)
+        with self._writing("config.json", lambda: None):
+            run_folder.write_json(self.run_dir, run_folder.CONFIG, record, indent=2,
+                                  sort_keys=True)
 
     # ------------------------------------------------------------------------------ the run
     def execute(self, max_chunks: int | None = None) -> dict | None:
         """Run (or resume) to the end; returns the final per-seed evaluation returns.
 
         ``max_chunks``: stop after that many chunks in this call (as a preempted job would) and
-        return None; calling again resumes from the last checkpoint.
+        return None; calling again resumes from the last checkpoint. SIGTERM and SIGINT stop the
+        run at the next chunk boundary with a checkpoint and raise :class:`Preempted`.
         """
+        with preemption.catch_signals() as stop:
+            lock = self._take_folder()
+            try:
+                return self._execute(stop, lock, max_chunks)
+            finally:
+                if lock is not None:
+                    lock.release()
+
+    def _take_folder(self) -> run_lock.RunLock | None:
+        """Create the run folder and take its lock (process 0), before anything compiles:
+        :class:`RunFolderError` when it cannot be created or written, or another process
+        holds it."""
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise RunFolderError(f"run folder {self.run_dir} cannot be created: "
+                                 f"{err.strerror or err}") from None
+        lock, problem = None, None
+        if jax.process_index() == 0:
+            try:
+                lock = run_lock.acquire(self.run_dir)
+            except OSError as err:
+                problem = RunFolderError(f"run folder {self.run_dir} is not writable: "
+                                         f"{err.strerror or err}")
+            except RunFolderError as err:
+                problem = err
+        if jax.process_count() > 1:  # the others go on only if process 0 holds the folder
+            held = _to_host(np.asarray([problem is None], np.int32), f"{self.run_dir}/lock")
+            if not np.all(held) and problem is None:
+                problem = RunFolderError(f"run folder {self.run_dir}: process 0 could not take "
+                                         "it (see its error)")
+        if problem is not None:
+            if lock is not None:
+                lock.release()
+            raise problem
+        return lock
+
+    @contextlib.contextmanager
+    def _writing(self, what: str, last_checkpoint):
+        """Turn an ``OSError`` of a write into :class:`RunWriteError` naming what failed."""
+        try:
+            yield
+        except OSError as err:
+            last = last_checkpoint()
+            kept = (f"last complete checkpoint: chunk {last}; the metrics and checkpoints before "
+                    "are intact" if last is not None else "no checkpoint yet")
+            raise RunWriteError(
+                f"{self.config.name}: writing {what} in {self.run_dir} failed: {err}; run "
+                f"stopped ({kept}): free the disk and rerun the same command to resume") from err
+
+    def _restore(self, ckpt: Checkpointer, init, ids):
+        """``(start chunk, state, evaluation history)``: the latest usable checkpoint (damaged
+        later ones set aside, :meth:`Checkpointer.set_aside`), or a fresh state."""
+        if ckpt.latest_step() is None:
+            return 0, init(ids), []
+        template = jax.eval_shape(init, ids)
+        if self.sharding is not None:
+            template = jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), template)
+        several = jax.process_count() > 1
+        agree = (lambda ok: bool(np.all(_to_host(np.asarray([ok], np.int32),
+                                                 f"{self.run_dir}/restore")))) if several else None
+        try:
+            start, state, meta, damaged = ckpt.restore_latest_valid(template, agree=agree)
+        except NoUsableCheckpointError as err:
+            raise RunFolderError(f"{err}: delete {ckpt.directory} to start the run over"
+                                 ) from None
+        if damaged and jax.process_index() == 0:
+            with self._writing("checkpoints", lambda: start):
+                for step in damaged:
+                    ckpt.set_aside(step)
+        if damaged and several:
+            _barrier(f"hip_jax/{self.run_dir}/set_aside")
+        return start, state, list(meta.get("eval_history", []))
+
+    def _execute(self, stop, lock, max_chunks):
         cfg, trainer = self.config, self.trainer
         self._write_config()
         done = run_folder.read_json(self.run_dir, run_folder.DONE)
@@ -203,34 +288,34 @@ class Run:
         chunk = self._jit_chunk(jax.vmap(trainer.chunk, in_axes=(0, None)))
         ckpt = Checkpointer(self.run_dir / run_folder.CHECKPOINTS,
                             max_to_keep=cfg.train.keep_checkpoints)
-        start = ckpt.latest_step() or 0
-        history: list = []  # per chunk: the evaluation returns of every seed
-        if start:
-            template = jax.eval_shape(init, ids)
-            if self.sharding is not None:
-                template = jax.tree_util.tree_map(
-                    lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding),
-                    template)
-            state, meta = ckpt.restore(start, like=template)
-            history = list(meta.get("eval_history", []))
-        else:
-            state = init(ids)
+
+        def last_checkpoint():  # the latest complete one, once a save in flight is done
+            with contextlib.suppress(Exception):
+                ckpt.wait()
+            return ckpt.latest_step()
+
+        writing = lambda what: self._writing(what, last_checkpoint)
+        gather = lambda x: _to_host(x, f"{self.run_dir}/stop")
+        main = jax.process_index() == 0  # the process that writes logs (all write checkpoints)
         seed_dirs = self._seed_dirs()
         epochs_per_chunk = cfg.train.eval_every
-        main = jax.process_index() == 0  # the process that writes logs (all write checkpoints)
-        for d in seed_dirs if main else ():
-            d.mkdir(parents=True, exist_ok=True)
-            run_folder.truncate_metrics(d / run_folder.METRICS, start * epochs_per_chunk)
-        writers = _tensorboard(seed_dirs) if main else []
-        steps_per_epoch = cfg.train.num_envs * trainer.epoch_steps * cfg.env.action_repeat
-        done_epochs = min(start * epochs_per_chunk, trainer.num_epochs)
-        bar = _progress(self.progress and main, trainer.num_epochs * steps_per_epoch * self.seeds,
-                        done_epochs * steps_per_epoch * self.seeds, f"{cfg.name}")
-        final = None
+        bar, writers, final, paused = None, [], None, False
         try:
+            start, state, history = self._restore(ckpt, init, ids)
+            with writing("metrics"):
+                for d in seed_dirs if main else ():
+                    d.mkdir(parents=True, exist_ok=True)
+                    run_folder.truncate_metrics(d / run_folder.METRICS, start * epochs_per_chunk)
+            writers = tensorboard(seed_dirs) if main else []
+            steps_per_epoch = cfg.train.num_envs * trainer.epoch_steps * cfg.env.action_repeat
+            done_epochs = min(start * epochs_per_chunk, trainer.num_epochs)
+            bar = progress(self.progress and main,
+                           trainer.num_epochs * steps_per_epoch * self.seeds,
+                           done_epochs * steps_per_epoch * self.seeds, f"{cfg.name}")
             for c in range(start, trainer.num_chunks):
                 if max_chunks is not None and c - start >= max_chunks:
-                    return None
+                    paused = True
+                    break
                 t0 = time.perf_counter()
                 active = np.asarray(trainer.active_epochs(c))
                 state, metrics = chunk(state, active)
@@ -243,32 +328,48 @@ class Run:
                 problem = first_nonfinite(epochs, c * epochs_per_chunk)
                 if problem:
                     raise NonFiniteError(f"{cfg.name}: {problem}; run stopped (last good "
-                                         f"checkpoint: chunk {ckpt.latest_step()})")
+                                         f"checkpoint: chunk {last_checkpoint()})")
+                if lock is not None and not lock.held():
+                    raise RunFolderError(f"run folder {self.run_dir}: its lock was taken over by "
+                                         "another process; this one stops without writing")
                 if main:
-                    self._log(c, epochs, evaluation, seed_dirs, writers, seconds)
+                    with writing("metrics"):
+                        log_chunk(c, epochs_per_chunk, epochs, evaluation, seed_dirs, writers,
+                                  seconds)
                 final = evaluation["eval_return"]
                 history.append([float(x) for x in final])
-                if (c + 1) % cfg.train.checkpoint_every == 0 or c + 1 == trainer.num_chunks:
-                    ckpt.save(c + 1, state, metadata=dict(
-                        chunk=c + 1, epoch=min((c + 1) * epochs_per_chunk, trainer.num_epochs),
-                        name=cfg.name, eval_history=history))
+                signum = preemption.agree(stop.signum or 0, gather)
+                last = c + 1 == trainer.num_chunks
+                if (c + 1) % cfg.train.checkpoint_every == 0 or last or signum:
+                    with writing("a checkpoint"):
+                        ckpt.save(c + 1, state, metadata=dict(
+                            chunk=c + 1, name=cfg.name, eval_history=history,
+                            epoch=min((c + 1) * epochs_per_chunk, trainer.num_epochs)))
                 if bar is not None:
                     bar.update(n_active * steps_per_epoch * self.seeds)
                     bar.set_postfix(eval=f"{np.mean(final):.1f}", chunk_s=f"{seconds:.1f}")
-            ckpt.wait()
-        finally:
-            ckpt.close()
-            if bar is not None:
-                bar.close()
-            for w in writers:
-                w.close()
-        self._record_latents(state, main)
+                if signum:
+                    with writing("a checkpoint"):
+                        ckpt.wait()
+                    raise Preempted(signum, c + 1, trainer.num_chunks, str(self.run_dir))
+            with writing("a checkpoint"):
+                ckpt.wait()
+        except BaseException:  # the first error is the one to report
+            close_quietly(ckpt, bar, writers)
+            raise
+        with writing("a checkpoint"):
+            close_quietly(ckpt, bar, writers, quiet=False)
+        if paused:
+            return None
+        with writing("the latents"):
+            self._record_latents(state, main)
         if final is None:  # everything was done already: read back the last evaluation
             final = [run_folder.last_eval(d / run_folder.METRICS) for d in seed_dirs]
         result = dict(final_eval_return=[float(x) for x in np.asarray(final)],
                       seeds=list(range(self.offset, self.offset + self.seeds)))
         if main:
-            run_folder.write_json(self.run_dir, run_folder.DONE, result)
+            with writing("done.json"):
+                run_folder.write_json(self.run_dir, run_folder.DONE, result)
         return result
 
     def _record_latents(self, state, main: bool) -> None:
@@ -289,75 +390,3 @@ class Run:
                              self.config.agent.task_source, self.config.name,
                              self.config.env.name, names)
 
-    def _log(self, c, epochs, evaluation, seed_dirs, writers, seconds):
-        per_chunk = self.config.train.eval_every
-        k_epochs = next(iter(epochs.values())).shape[1]  # fewer in a last, partial chunk
-        for s, d in enumerate(seed_dirs):
-            records = []
-            for e in range(k_epochs):
-                epoch = c * per_chunk + e + 1
-                rec = {"epoch": epoch, "chunk": c + 1}
-                rec.update({k: _py(v[s, e]) for k, v in epochs.items()})
-                if rec.get("train_episodes") == 0:  # no episode ended in this epoch
-                    rec["train_return"] = rec["episode_length"] = None
-                last = e == k_epochs - 1
-                for k, v in evaluation.items():  # the evaluation in the chunk's last record
-                    rec[k] = _py(v[s]) if last else None
-                if last:
-                    rec["chunk_seconds"] = seconds
-                records.append(rec)
-                if writers:
-                    step = int(rec["env_steps"])
-                    for k, v in rec.items():
-                        if isinstance(v, float):
-                            writers[s].add_scalar(k, v, step)
-            run_folder.append_metrics(d / run_folder.METRICS, records)
-        for w in writers:
-            w.flush()
-
-
-def task_level_metrics(env, episodes: dict) -> dict[str, np.ndarray]:
-    """The evaluation per task level: ``eval_return[LABEL]``, ``eval_return_still[LABEL]`` and
-    ``eval_action_abs[LABEL]`` ``[S]`` (the mean over the seed's evaluation episodes of that
-    level; NaN where a seed played none), ``LABEL`` being ``env.task_label`` of the episode's
-    task vector (``target_velocity=2``, a DMC skill), in the order the levels first appear;
-    empty where the environment has no task levels."""
-    tasks = np.asarray(episodes["task"])  # [S, E, K]
-    if tasks.ndim != 3:
-        return {}
-    labels = [[env.task_label(t) for t in seed] for seed in tasks]
-    if any(label is None for seed in labels for label in seed):
-        return {}
-    order = list(dict.fromkeys(label for seed in labels for label in seed))
-    out = {}
-    for key, name in (("returns", "eval_return"), ("still", "eval_return_still"),
-                      ("action_abs", "eval_action_abs")):
-        values = np.asarray(episodes[key], np.float64)  # [S, E]
-        for label in order:
-            sel = np.array([[lab == label for lab in seed] for seed in labels])
-            count = sel.sum(1)
-            total = np.where(sel, values, 0.0).sum(1)
-            out[f"{name}[{label}]"] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-    return out
-
-
-def _py(x):
-    x = np.asarray(x)
-    return int(x) if np.issubdtype(x.dtype, np.integer) else float(x)
-
-
-def _tensorboard(seed_dirs):
-    try:
-        from tensorboardX import SummaryWriter
-    except ImportError:  # optional at run time
-        return []
-    return [SummaryWriter(str(d / "tb")) for d in seed_dirs]
-
-
-def _progress(enabled: bool, total: int, initial: int, desc: str):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=initial, desc=desc, unit="step", unit_scale=True,
-                dynamic_ncols=True, smoothing=0.3)

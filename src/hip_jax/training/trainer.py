@@ -97,6 +97,9 @@ class Trainer:
                               ("eulerdamp", True), ("levels", 0)):
             if getattr(e, name, default) != default:
                 options[name] = getattr(e, name)
+        if e.name not in envs.names():  # the message names the field, as the config's do
+            raise ValueError(f"EnvConfig.name={e.name!r} is invalid: allowed one of "
+                             f"{envs.names()}")
         env = envs.make(e.name, **options)
         episode = t.episode_env_steps(env.episode_length)  # validates episode_length
         if episode != env.episode_length:
@@ -109,9 +112,15 @@ class Trainer:
         self.num_epochs = t.num_epochs(env.episode_length, r)
         self.num_chunks = t.num_chunks(env.episode_length, r)
         self.capacity = t.replay_capacity(env.episode_length, r)
-        if self.capacity < config.agent.seq_len:
+        if self.capacity < config.agent.seq_len and t.replay_steps:
             raise ValueError(f"TrainConfig.replay_steps={t.replay_steps} is invalid: allowed 0 "
                              f"or at least agent.seq_len ({config.agent.seq_len})")
+        if self.capacity < config.agent.seq_len:  # the whole run is shorter than one sequence
+            raise ValueError(
+                f"the run collects {self.capacity} replay rows per environment, fewer than "
+                f"agent.seq_len ({config.agent.seq_len}), with env.action_repeat={r} and "
+                f"train.env_steps={t.env_steps}: allowed a smaller env.action_repeat or "
+                "agent.seq_len, or a larger train.env_steps")
         self.agent = Agent(config.agent, env.observation_size, env.action_size, env.task_size)
         # Physics on one flat batch axis even when the trainer is vmapped over seeds.
         self._benvs: dict = {}
