@@ -2,6 +2,7 @@
 
 import functools
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -221,9 +222,7 @@ def test_a_five_step_episode_feeds_no_padded_row_to_any_loss():
     junk = batch.replace(obs=jnp.where(pad[None, :, None], 7.0, batch.obs),
                          reward=jnp.where(pad[None], -9.0, batch.reward))
     same = all_losses(junk, pad)
-    for a, b in zip(jax.tree_util.tree_leaves(base), jax.tree_util.tree_leaves(same),
-                    strict=True):
-        np.testing.assert_array_equal(a, b)
+    chex.assert_trees_all_equal(base, same)
     # the same garbage in the last valid row changes every loss
     last = jnp.arange(cfg.seq_len) == rows - 1
     junk_valid = batch.replace(obs=jnp.where(last[None, :, None], 7.0, batch.obs))

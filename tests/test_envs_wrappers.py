@@ -6,6 +6,7 @@ and Walker2d's are in ``test_envs_locomotion.py``). Auto-reset is tested in
 ``test_envs_perturbations.py``.
 """
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -78,8 +79,7 @@ def test_limits_1000_steps_truncation_and_freeze(wrapped):
                 np.testing.assert_array_equal(s.params[f], np.asarray(params[f]))
     assert np.all(np.isfinite(np.asarray(state.data.qvel)))
     frozen = step(state, jax.random.uniform(keys[-1], (8, 6), minval=-1, maxval=1))
-    for a, b in zip(jax.tree.leaves(frozen.data), jax.tree.leaves(state.data), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    chex.assert_trees_all_equal(frozen.data, state.data)
     np.testing.assert_array_equal(np.asarray(frozen.reward), 0.0)
     np.testing.assert_array_equal(np.asarray(frozen.truncated), 1.0)
     np.testing.assert_array_equal(np.asarray(frozen.step), 1000)

@@ -145,10 +145,18 @@ def _fields(section: str) -> dict[str, dataclasses.Field]:
     return {f.name: f for f in dataclasses.fields(_SECTIONS[section])}
 
 
+def resolve_field(key: str) -> tuple[str, str]:
+    """``(section, field)`` of an override key (``period`` -> ``("env", "period")``), with the
+    command line's ``ValueError`` for an unknown or ambiguous key."""
+    return _resolve(key)
+
+
 def _resolve(key: str) -> tuple[str, str]:
     if "." in key:
         section, field = key.split(".", 1)
-        _choice("config section", section, _SECTIONS)
+        if section not in _SECTIONS:
+            raise ValueError(f"unknown config section {section!r} in {key!r}: allowed "
+                             f"{list(_SECTIONS)}")
         if field not in _fields(section):
             raise ValueError(f"unknown field {key!r}: allowed "
                              f"{[f'{section}.{f}' for f in _fields(section)]}")

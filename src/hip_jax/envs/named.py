@@ -1,0 +1,132 @@
+"""An environment by name, with the command line's overrides: what the Brax and Gymnasium
+interfaces (:mod:`~hip_jax.envs.brax_interface`, :mod:`~hip_jax.envs.gymnasium_interface`) build.
+
+    env = make("halfcheetah_target_velocity_pair_inter", episode_length=500)
+    env = make("hopper", perturbations=("mass",), schedule="intra", period=100)
+
+``name`` is an environment of :func:`hip_jax.envs.names` (the nominal robot or DMC task, unless
+the overrides add perturbations) or an experiment of :func:`hip_jax.experiments.names` (its
+entry's environment, perturbations, schedule, period, ranges and levels: the environment its
+training runs see). Environment names are looked up first, so they work without the registry's
+TOML files; the names that are both (``halfcheetah``, ``cheetah_4``, ...: the entries of the
+stationary references and the DMC benchmarks) denote the same environment
+(``tests/test_envs_named.py`` checks it).
+
+``overrides`` are the command line's ``key=value`` overrides of the environment:
+:data:`OPTIONS` (``env.`` / ``train.`` prefixes accepted). A value is a Python value
+(``period=100``, ``perturbations=("wind", "mass")``, ``ranges={"wind": (-5, 5)}``,
+``eulerdamp=False``) or the command line's text (``ranges="wind:-5:5"``). Each is written as
+that text and applied by :func:`hip_jax.experiments.apply_overrides`, and the environment is
+built from the result as the trainer builds it, so a bad name, key or value raises the
+``ValueError`` whose message ``python -m hip_jax.run`` prints before it exits with code 2.
+``action_repeat`` is not an option: it belongs to the training loop's wrapper
+(``brax.envs.wrappers.training.wrap(action_repeat=)``, ``hip_jax.envs.wrap``), and every
+interface here steps one environment step at a time.
+``episode_length`` (environment steps, default 1,000) is the training presets' ``train.
+episode_length`` (the ``smoke`` preset's 500): the step at which ``truncated`` is set.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import jax
+import jax.numpy as jnp
+
+from hip_jax import experiments
+from hip_jax.config import Config, EnvConfig, TrainConfig
+from hip_jax.envs import dmc, locomotion, registry
+from hip_jax.envs.base import State
+
+OPTIONS = ("perturbations", "schedule", "period", "ranges", "levels", "solver_iterations",
+           "ls_iterations", "eulerdamp", "episode_length")
+_ALLOWED = {("env", k) for k in OPTIONS if k != "episode_length"} | {("train", "episode_length")}
+
+
+def _base(name: str) -> Config:
+    """The config that ``name`` starts from: a nominal environment or an experiment's entry."""
+    if isinstance(name, str) and name in registry.names():
+        return Config(env=EnvConfig(name=name), name=name)
+    if not isinstance(name, str) or name not in experiments.names():
+        raise ValueError(f"unknown environment or experiment {name!r}: allowed an environment "
+                         f"of hip_jax.envs.names() {list(registry.names())} or an experiment "
+                         f"of hip_jax.experiments.names() {sorted(experiments.names())}")
+    return experiments.get(name).config
+
+
+def _text(field: str, value) -> str:
+    """``value`` as the command line writes it (what ``apply_overrides`` parses); a value of
+    another form becomes ``str(value)``, which the parser then rejects with its message."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return "true" if value else "false"
+    if isinstance(value, numbers.Number):
+        return repr(value.item() if hasattr(value, "item") else value)
+    if field == "ranges":
+        try:
+            items = value.items() if isinstance(value, dict) else value
+            return ",".join(f"{f}:{float(lo)!r}:{float(hi)!r}" for f, (lo, hi) in items)
+        except (TypeError, ValueError):
+            return str(value)
+    if field == "perturbations" and isinstance(value, (tuple, list)):
+        if all(isinstance(v, str) for v in value):
+            return ",".join(value)
+    return str(value)
+
+
+def config(name: str, **overrides) -> tuple[EnvConfig, int]:
+    """``(EnvConfig, episode_length)`` of ``name`` with ``overrides`` applied (module docstring);
+    ``episode_length`` 0 means the environment's own (1,000)."""
+    cfg = _base(name)
+    texts = []
+    for key, value in overrides.items():
+        section, field = experiments.resolve_field(key)
+        if (section, field) not in _ALLOWED:
+            hint = (" (action repeat belongs to the training loop's wrapper, e.g. "
+                    "brax.envs.wrappers.training.wrap(env, action_repeat=...))"
+                    if field == "action_repeat" else "")
+            raise ValueError(f"{key}={value!r} is not an environment option{hint}: allowed "
+                             f"{list(OPTIONS)}")
+        texts.append(f"{section}.{field}={_text(field, value)}")
+    cfg = experiments.apply_overrides(cfg, texts)
+    return cfg.env, cfg.train.episode_length
+
+
+def make_options(env: EnvConfig, episode_length: int = 0) -> dict:
+    """The keywords of ``hip_jax.envs.make(env.name, ...)`` for ``env``: those the trainer passes
+    (``hip_jax.training.trainer.Trainer``), and ``episode_length`` when it is not 0 (checked, as
+    the trainer checks it, to be at most the environment's 1,000)."""
+    options = dict(env.ranges)
+    if env.perturbations or env.schedule != "none":
+        options.update(perturbations=env.perturbations, schedule=env.schedule, period=env.period)
+    for field, default in (("solver_iterations", 0), ("ls_iterations", 0), ("eulerdamp", True),
+                           ("levels", 0)):
+        if getattr(env, field) != default:
+            options[field] = getattr(env, field)
+    if episode_length:
+        own = dmc.EPISODE_LENGTH if env.name in dmc.names() else locomotion.EPISODE_LENGTH
+        TrainConfig(episode_length=episode_length).episode_env_steps(own)
+        options["episode_length"] = episode_length
+    return options
+
+
+def make(name: str, **overrides):
+    """The native environment (``hip_jax.envs.base.Env``) of ``name`` with ``overrides``."""
+    env, episode_length = config(name, **overrides)
+    return registry.make(env.name, **make_options(env, episode_length))
+
+
+def observation_size(env, task_in_obs: bool) -> int:
+    """Size of :func:`observation`: the environment's, plus its task vector's if appended."""
+    return env.observation_size + (env.task_size if task_in_obs else 0)
+
+
+def observation(state: State, task_in_obs: bool) -> jax.Array:
+    """The observation an outside agent sees: ``state.obs``, followed by the oracle task vector
+    ``state.info["task"]`` (the one in force from this state on) when ``task_in_obs`` (the
+    model-free Oracle, as the Oracle agent's task input); leading batch axes allowed."""
+    if not task_in_obs:
+        return state.obs
+    task = state.info["task"].astype(state.obs.dtype)
+    return jnp.concatenate([state.obs, task], axis=-1)
