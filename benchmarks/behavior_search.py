@@ -2,14 +2,16 @@
 
     python benchmarks/behavior_search.py OUT --stage 1 [--jobs 2] [--variants a,b]
     python benchmarks/behavior_search.py OUT --stage 2 --variants a,b,c [--jobs 1]
+    python benchmarks/behavior_search.py OUT --stage 3 --variants v1,v3_tanh
     python benchmarks/behavior_search.py OUT --report     # tables only (README.md's rows)
 
 Every run is ``python -m hip_jax.run`` on the reduced pair entry
 (``halfcheetah_target_velocity_pair_inter``: target 0 or 2 m/s per episode), the Oracle agent
 (the task is given, so only behaviour learning is tested), smoke preset, 4 fixed evaluation
 episodes (targets 0, 2, 0, 2). Stage 1: seed 0, 22k env steps (5 chunks). Stage 2: seeds 0-2
-(vmapped), 42k env steps (10 chunks). The variants and both budgets were fixed before any
-curve was seen (results/behaviour-search/README.md).
+(vmapped), 42k env steps (10 chunks). Stage 3 (the longer budget): seeds 0-2, 100k env steps
+(23 chunks), for the paper's behaviour and stage 2's best. The variants and the budgets were
+fixed before any curve of their stage was seen (results/behaviour-search/README.md).
 
 Success (issue 18): at target 0 a return better than -100 per 500-step episode with mean
 |a| below 0.5, at target 2 better than standing still (-1,000).
@@ -47,7 +49,8 @@ VARIANTS: dict[str, list[str]] = {
     "v3_tanh": ["agent.behavior=dreamerv3", "agent.actor_dist=tanh_normal"],
     "v3_reward_action": ["agent.behavior=dreamerv3", "agent.reward_action=true"],
 }
-STAGES = {1: dict(seeds=1, env_steps=22_000), 2: dict(seeds=3, env_steps=42_000)}
+STAGES = {1: dict(seeds=1, env_steps=22_000), 2: dict(seeds=3, env_steps=42_000),
+          3: dict(seeds=3, env_steps=100_000)}
 DIAGNOSTICS = ("imag_action_abs", "imag_action_sat", "actor_std", "imag_outward",
                "imag_outward_value", "imag_grad_reward", "imag_grad_value")
 

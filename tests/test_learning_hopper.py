@@ -14,6 +14,12 @@ the same seeds gave 88 and 130 (lengths 49.5 and 67). The same run without ``pco
 and 6 (lengths 48 and 8.5): its imagination discounts past a fall as if the episode went on.
 The test asks for the mean final return to beat the random policy's by 40 (measured gap 67) and
 the mean final length to beat it by 15 environment steps (measured gap 32).
+
+The bars against the spread of 4 seeds (issue 18 item 8; seeds 0-3 vmapped in one run, which
+computes other numbers than the 2-seed run, 2026-12-16, this machine): final returns 94, 511,
+165 and 209, lengths 62, 374, 129 and 94 environment steps (standing still on the same
+episodes: 136.7). The worst pair of those seeds averages 129.5 (bar 95.4) and 78 steps (bar
+62.5), so a machine whose numerics pick any two of these seeds still passes.
 """
 
 from __future__ import annotations
