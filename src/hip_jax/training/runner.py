@@ -144,10 +144,31 @@ class Run:
         self.sharding = _mesh_sharding(self.devices, self.seeds) if self.devices else None
 
     # ------------------------------------------------------------------------------ helpers
-    def _jit(self, fn):
+    def _jit(self, fn, name: str = "program"):
         if self.sharding is None:
             return jax.jit(fn)
-        return jax.jit(fn, in_shardings=self.sharding, out_shardings=self.sharding)
+        return self._synced(jax.jit(fn, in_shardings=self.sharding,
+                                    out_shardings=self.sharding), name)
+
+    def _synced(self, jitted, name: str):
+        """With several processes: compile ``jitted`` ahead of its first call, then wait for
+        the other processes (a barrier) before running it. XLA's CPU (gloo) collectives give up
+        when the processes enter a program's first collective more than 30 s apart, as after
+        compiles of different lengths on a busy machine (``tests/test_sharding.py`` failed so
+        once, 2026-12-16: "Gloo context initialization failed: DEADLINE_EXCEEDED"). One
+        process: ``jitted`` itself."""
+        if jax.process_count() == 1:
+            return jitted
+        compiled = {}
+
+        def call(*args):
+            if "fn" not in compiled:
+                compiled["fn"] = jitted.lower(*args).compile()
+                _barrier(f"hip_jax/{self.run_dir}/{name}")
+            return compiled["fn"](*args)
+
+        call.jitted = jitted  # for jax.eval_shape (a template), which must not compile
+        return call
 
     def _jit_chunk(self, fn):
         """``fn(state, active)``: the state on the seed mesh, ``active`` replicated."""
@@ -156,8 +177,8 @@ class Run:
         from jax.sharding import NamedSharding, PartitionSpec
 
         replicated = NamedSharding(self.sharding.mesh, PartitionSpec())
-        jitted = jax.jit(fn, in_shardings=(self.sharding, replicated),
-                         out_shardings=self.sharding)
+        jitted = self._synced(jax.jit(fn, in_shardings=(self.sharding, replicated),
+                                      out_shardings=self.sharding), "chunk")
 
         def call(state, active):
             host = np.asarray(active)
@@ -254,7 +275,7 @@ class Run:
         later ones set aside, :meth:`Checkpointer.set_aside`), or a fresh state."""
         if ckpt.latest_step() is None:
             return 0, init(ids), []
-        template = jax.eval_shape(init, ids)
+        template = jax.eval_shape(getattr(init, "jitted", init), ids)
         if self.sharding is not None:
             template = jax.tree_util.tree_map(
                 lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), template)
@@ -284,7 +305,7 @@ class Run:
         ids = seed_ids(self.seeds, self.offset)
         if self.sharding is not None:
             ids = jax.make_array_from_callback(ids.shape, self.sharding, lambda i: ids[i])
-        init = self._jit(lambda i: jax.vmap(trainer.init)(keys_of(i)))
+        init = self._jit(lambda i: jax.vmap(trainer.init)(keys_of(i)), "init")
         chunk = self._jit_chunk(jax.vmap(trainer.chunk, in_axes=(0, None)))
         ckpt = Checkpointer(self.run_dir / run_folder.CHECKPOINTS,
                             max_to_keep=cfg.train.keep_checkpoints)
@@ -379,7 +400,7 @@ class Run:
 
         trainer = self.trainer
         record = self._jit(jax.vmap(lambda ts: trainer.record_latents(
-            ts.agent, jax.random.fold_in(ts.key, LATENTS_KEY))))(state)
+            ts.agent, jax.random.fold_in(ts.key, LATENTS_KEY))), "latents")(state)
         record = _to_host(record, f"{self.run_dir}/latents")
         if not main:
             return
