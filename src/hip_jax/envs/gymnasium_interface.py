@@ -72,6 +72,18 @@ def _outputs(native_state, task_in_obs: bool) -> dict:
                 task=native_state.info["task"], extras=extras)
 
 
+def _checked_action(env, action, what: str, expected: str = "") -> np.ndarray:
+    """``action`` as float32 of ``env.action_space``'s shape, once ``env`` has been reset
+    (``ResetNeeded`` before, ``ValueError`` naming the shapes otherwise)."""
+    if env.state is None:
+        raise gym.error.ResetNeeded("call reset() before step()")
+    action = np.asarray(action, np.float32)
+    if action.shape != env.action_space.shape:
+        raise ValueError(f"{what} of shape {action.shape}: expected "
+                         f"{env.action_space.shape}{expected}")
+    return action
+
+
 def _no_options(options) -> None:
     if options:
         raise ValueError(f"reset options {options!r} are not supported: allowed None")
@@ -120,12 +132,7 @@ class GymnasiumEnv(gym.Env):
 
     def step(self, action):
         """One environment step: ``(obs, reward, terminated, truncated, info)``."""
-        if self.state is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
-        action = np.asarray(action, np.float32)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action of shape {action.shape}: expected "
-                             f"{self.action_space.shape}")
+        action = _checked_action(self, action, "action")
         self.state, out = self._step(self.state, action)
         out = jax.device_get(out)
         return (np.array(out["obs"]), float(out["reward"]), bool(out["terminated"]),
@@ -202,12 +209,7 @@ class GymnasiumVectorEnv(gym.vector.VectorEnv):
 
     def step(self, actions):
         """One environment step of every environment (next-step autoreset)."""
-        if self.state is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
-        actions = np.asarray(actions, np.float32)
-        if actions.shape != self.action_space.shape:
-            raise ValueError(f"actions of shape {actions.shape}: expected "
-                             f"{self.action_space.shape} (num_envs, action_size)")
+        actions = _checked_action(self, actions, "actions", " (num_envs, action_size)")
         self.state, self._pending, out = self._step(self.state, self._pending, actions)
         out = jax.device_get(out)
         return (np.array(out["obs"]), np.asarray(out["reward"], np.float64),
