@@ -3,6 +3,9 @@
     python benchmarks/behavior_search.py OUT --stage 1 [--jobs 2] [--variants a,b]
     python benchmarks/behavior_search.py OUT --stage 2 --variants a,b,c [--jobs 1]
     python benchmarks/behavior_search.py OUT --stage 3 --variants v1,v3_tanh
+    python benchmarks/behavior_search.py OUT --stage 4 --variants v1,v3_tanh [--preset paper]
+    python benchmarks/behavior_search.py OUT --stage 4 --variants v1,v3_tanh --extend
+        # the same, going on from stage 3's run folders copied into OUT/stage4/ first
     python benchmarks/behavior_search.py OUT --report     # tables only (README.md's rows)
 
 Every run is ``python -m hip_jax.run`` on the reduced pair entry
@@ -10,7 +13,11 @@ Every run is ``python -m hip_jax.run`` on the reduced pair entry
 (the task is given, so only behaviour learning is tested), smoke preset, 4 fixed evaluation
 episodes (targets 0, 2, 0, 2). Stage 1: seed 0, 22k env steps (5 chunks). Stage 2: seeds 0-2
 (vmapped), 42k env steps (10 chunks). Stage 3 (the longer budget): seeds 0-2, 100k env steps
-(23 chunks), for the paper's behaviour and stage 2's best. The variants and the budgets were
+(25 chunks), for the paper's behaviour and stage 2's best. Stage 4: the same two, seeds 0-2,
+200k env steps (on the GPU: ``benchmarks/gpu_behavior.sh``), with the smoke preset and, side by
+side, the paper preset (its networks and training; episodes of 500 steps and 4 fixed evaluation
+episodes, so that the same success line applies, and the paper's 100 updates per 1,000 env
+steps: folder ``stage4-paper``). The variants and the budgets were
 fixed before any curve of their stage was seen (results/behaviour-search/README.md).
 
 Success (issue 18): at target 0 a return better than -100 per 500-step episode with mean
@@ -50,26 +57,34 @@ VARIANTS: dict[str, list[str]] = {
     "v3_reward_action": ["agent.behavior=dreamerv3", "agent.reward_action=true"],
 }
 STAGES = {1: dict(seeds=1, env_steps=22_000), 2: dict(seeds=3, env_steps=42_000),
-          3: dict(seeds=3, env_steps=100_000)}
+          3: dict(seeds=3, env_steps=100_000), 4: dict(seeds=3, env_steps=200_000)}
+# what a preset other than smoke keeps fixed, so that the success line (per 500-step episode,
+# targets 0, 2, 0, 2) means the same; epoch_steps=1000 keeps the paper's train ratio (100
+# updates per 1,000 env steps) with the shorter episodes
+PRESET_FIXED = ["train.episode_length=500", "train.epoch_steps=1000", "train.eval_episodes=4"]
 DIAGNOSTICS = ("imag_action_abs", "imag_action_sat", "actor_std", "imag_outward",
                "imag_outward_value", "imag_grad_reward", "imag_grad_value")
 
 
-def command(out: Path, variant: str, stage: int, agent: str = "oracle") -> list[str]:
+def command(out: Path, variant: str, stage: int, agent: str = "oracle", preset: str = "smoke",
+            env_steps: int | None = None, extend: bool = False) -> list[str]:
     s = STAGES[stage]
+    fixed = [] if preset == "smoke" else PRESET_FIXED
     return [sys.executable, "-m", "hip_jax.run", "--exp", EXP, "--agent", agent, "--preset",
-            "smoke", "--seeds", str(s["seeds"]), "--out", str(out / variant), "--no-progress",
-            f"train.env_steps={s['env_steps']}", *VARIANTS[variant]]
+            preset, "--seeds", str(s["seeds"]), "--out", str(out / variant), "--no-progress",
+            *(["--extend"] if extend else []),
+            f"train.env_steps={env_steps or s['env_steps']}", *fixed, *VARIANTS[variant]]
 
 
-def run_all(out: Path, variants: list[str], stage: int, jobs: int) -> None:
+def run_all(out: Path, variants: list[str], stage: int, jobs: int, preset: str = "smoke",
+            env_steps: int | None = None, extend: bool = False) -> None:
     out.mkdir(parents=True, exist_ok=True)
     pending, running = list(variants), []
     while pending or running:
         while pending and len(running) < jobs:
             v = pending.pop(0)
             log = open(out / f"{v}.log", "w")
-            cmd = command(out, v, stage)
+            cmd = command(out, v, stage, preset=preset, env_steps=env_steps, extend=extend)
             log.write(" ".join(cmd) + "\n")
             log.flush()
             running.append((v, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT),
@@ -169,6 +184,13 @@ def main(argv=None) -> int:
     p.add_argument("--stage", type=int, choices=sorted(STAGES), default=1)
     p.add_argument("--variants", default=",".join(VARIANTS))
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--preset", choices=("smoke", "paper", "tiny"), default="smoke",
+                   help="smoke (every stage so far); paper; tiny only to check the script")
+    p.add_argument("--env-steps", type=int, default=None,
+                   help="another budget than the stage's (to check the script)")
+    p.add_argument("--extend", action="store_true",
+                   help="continue the run folders already in OUT/stage<k> (an earlier stage's, "
+                   "copied there) to this stage's budget: the same metrics as fresh runs")
     p.add_argument("--report", action="store_true", help="write the table only")
     a = p.parse_args(argv)
     variants = [v for v in a.variants.split(",") if v]
@@ -179,10 +201,13 @@ def main(argv=None) -> int:
     if a.jobs < 1:
         print(f"--jobs {a.jobs}: allowed an integer >= 1", file=sys.stderr)
         return 2
-    out = Path(a.out) / f"stage{a.stage}"
+    if a.env_steps is not None and a.env_steps < 1:
+        print(f"--env-steps {a.env_steps}: allowed an integer >= 1", file=sys.stderr)
+        return 2
+    out = Path(a.out) / (f"stage{a.stage}" + ("" if a.preset == "smoke" else f"-{a.preset}"))
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     if not a.report:
-        run_all(out, variants, a.stage, a.jobs)
+        run_all(out, variants, a.stage, a.jobs, a.preset, a.env_steps, a.extend)
     print(write_table(out, variants))
     return 0
 

@@ -169,6 +169,11 @@ def test_behavior_bundles_set_their_fields_and_bad_values_are_named():
                                    "agent.return_norm_decay=0.5"])
         assert later.agent.actor_entropy == fields["actor_entropy"]
         assert later.agent.return_norm_decay == 0.5
+    # the adopted variant (stage 4 of the behaviour search) is v3_tanh's overrides exactly
+    adopted = experiments.build("halfcheetah", "hip", "tiny", ["agent.behavior=dreamerv3_tanh"])
+    measured = experiments.build("halfcheetah", "hip", "tiny",
+                                 ["agent.behavior=dreamerv3", "agent.actor_dist=tanh_normal"])
+    assert adopted.agent == dataclasses.replace(measured.agent, behavior="dreamerv3_tanh")
     for item, name in (("agent.behavior=dreamerv9", "behavior"),
                        ("agent.actor_dist=gamma", "actor_dist"),
                        ("agent.actor_grad=both_ways", "actor_grad"),

@@ -192,7 +192,9 @@ _CHILD = textwrap.dedent(
     ck = Checkpointer(sys.argv[1], max_to_keep=2)
     step = 0
     while True:
-        ck.save(step, make(step), {"step": step})
+        state = make(step)
+        print("start", step, flush=True)
+        ck.save(step, state, {"step": step})
         ck.wait()
         print(step, flush=True)
         step += 1
@@ -210,8 +212,11 @@ def _expected(step):
 
 
 def test_process_killed_mid_save_leaves_previous_checkpoint_restorable(tmp_path):
-    """SIGKILL a writer at random moments; retry until one kill lands inside a save (a temporary
-    step folder is left), then check that only complete steps are visible and restore exactly."""
+    """SIGKILL a writer inside a save (once its temporary step folder exists, after a random
+    few milliseconds); retry until one kill leaves that folder behind, then check that only
+    complete steps are visible and restore exactly. The kill waits for the save to begin, not
+    for a fixed time: on a loaded machine building the next state alone can take longer than
+    any fixed delay."""
     rnd = random.Random(0)
     mid_save_kills = 0
     for trial in range(10):
@@ -222,13 +227,23 @@ def test_process_killed_mid_save_leaves_previous_checkpoint_restorable(tmp_path)
             stderr=subprocess.DEVNULL,
             text=True,
         )
+        completed = []
         try:
-            completed = [int(proc.stdout.readline()) for _ in range(2)]  # steps 0, 1 done
-            time.sleep(rnd.uniform(0.0, 0.3))
+            while len(completed) < 2:  # steps 0, 1 done
+                line = proc.stdout.readline().split()
+                if line and line[0] != "start":
+                    completed.append(int(line[0]))
+            assert proc.stdout.readline().split() == ["start", "2"]
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and not any(
+                    "tmp" in n for n in os.listdir(directory)):
+                time.sleep(0.001)
+            time.sleep(rnd.uniform(0.0, 0.005))
         finally:
             proc.send_signal(signal.SIGKILL)
             proc.wait()
-        completed += [int(line) for line in proc.stdout.read().split()]
+        completed += [int(line) for line in proc.stdout.read().splitlines()
+                      if not line.startswith("start")]
         names = os.listdir(directory)
         if not any("tmp" in n for n in names):
             continue

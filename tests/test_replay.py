@@ -162,3 +162,28 @@ def test_bad_arguments_raise_value_error(buffer):
         replay.sample(buffer, jax.random.PRNGKey(0), 2, L + 1, N)
     with pytest.raises(ValueError, match="context=0"):
         replay.sample(buffer, jax.random.PRNGKey(0), 2, L, 0)
+
+
+def test_a_grown_buffer_is_the_buffer_of_the_larger_capacity(buffer):
+    """An extended run's replay (hip_jax.training.extension): growing a buffer that never
+    wrapped gives, leaf for leaf, the buffer that had the larger capacity from the start, so
+    every sample is the same; the same holds under a leading (seed) axis."""
+    direct = fill([[12, 3, 20], [5, 30]], capacity=100)
+    grown = replay.grow(buffer, 100)
+    assert grown.capacity == 100
+    for name, a in vars(direct).items():
+        if name != "seq_len":
+            np.testing.assert_array_equal(np.asarray(getattr(grown, name)), np.asarray(a), name)
+    for k in range(4):
+        key = jax.random.PRNGKey(k)
+        a, b = replay.sample(buffer, key, 8, L, N), replay.sample(grown, key, 8, L, N)
+        jax.tree_util.tree_map(np.testing.assert_array_equal, a, b)
+    seeds = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), buffer)
+    np.testing.assert_array_equal(replay.grow(seeds, 100).row[1], direct.row)
+    assert replay.grow(buffer, buffer.capacity) is buffer
+    with pytest.raises(ValueError, match="capacity=63 is invalid: allowed an integer >= the "
+                                         "buffer's 64"):
+        replay.grow(buffer, 63)
+    wrapped = fill([[99], [99]], capacity=20, steps=30)
+    with pytest.raises(ValueError, match="wrapped"):
+        replay.grow(wrapped, 40)

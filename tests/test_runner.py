@@ -1,6 +1,7 @@
 """The host loop (hip_jax.training.runner) end to end, on the ``tiny`` preset: runs of every
-agent, logs, determinism, resume, the run folder's checks, non-finite stops, sweeps, a killed
-run, a run stopped by SIGTERM, a full disk and damaged checkpoints.
+agent, logs, determinism, resume, extension to a larger budget, the run folder's checks,
+non-finite stops, sweeps, a killed run, a run stopped by SIGTERM, a full disk and damaged
+checkpoints.
 
 Every run here uses the same small shapes (pendulum_2: the DMC pendulum with two skills, so the
 oracle has a task vector; 2 seeds vmapped), so the compiled programs are shared between tests and,
@@ -165,6 +166,38 @@ def test_run_folder_of_the_old_format_is_refused(runs, tmp_path, capsys):
         run_command.main(["--exp", EXP, "--preset", "tiny", "--seeds", str(SEEDS),
                           "--out", str(tmp_path), "--no-progress"])
     assert exit_.value.code == 2 and "older hip_jax" in capsys.readouterr().err
+
+
+def test_extend_gives_the_metrics_of_the_larger_budget_from_the_start(runs, tmp_path):
+    """``--extend``: a finished run of 480 env steps (its last chunk cut short by the budget)
+    continued to 800 logs exactly what a run of 800 from the start logs (hip_jax.training.
+    extension): the short chunk's checkpoint is set aside, the replay grows."""
+    folder, _, config = runs["hip"]
+    longer = experiments.apply_overrides(config, ["train.env_steps=800"])
+    straight = Run(longer, SEEDS, tmp_path / "straight", progress=False).execute()
+    extended = tmp_path / "extended"
+    shutil.copytree(folder, extended)
+    with pytest.raises(RunFolderError, match="add --extend"):
+        Run(longer, SEEDS, extended, progress=False).execute()
+    other = experiments.apply_overrides(longer, ["agent.discount=0.9"])
+    with pytest.raises(RunFolderError, match=r"only train.env_steps may change, and "
+                                             r"agent.discount: 0.99 -> 0.9"):
+        Run(other, SEEDS, extended, extend=True, progress=False).execute()
+    shorter = experiments.apply_overrides(config, ["train.env_steps=400"])
+    with pytest.raises(RunFolderError, match="allowed at least its 480"):
+        Run(shorter, SEEDS, extended, extend=True, progress=False).execute()
+    run = Run(longer, SEEDS, extended, extend=True, progress=False)
+    assert run.trainer.num_chunks == 5 and Trainer(config).num_chunks == 3
+    assert run.execute() == straight
+    strip = lambda log: [{k: v for k, v in r.items() if k != "chunk_seconds"} for r in log]
+    for s in range(SEEDS):
+        got = strip(read_metrics(extended / f"seed_{s}" / "metrics.jsonl"))
+        assert got == strip(read_metrics(tmp_path / "straight" / f"seed_{s}" / "metrics.jsonl"))
+        assert got[:4] == strip(read_metrics(folder / f"seed_{s}" / "metrics.jsonl"))[:4]
+    assert json.loads((extended / "config.json").read_text())["extended"] == [480]
+    assert (extended / "checkpoints" / "3.shorter-budget").is_dir()
+    # extending again to the same budget is a plain resume of a finished run
+    assert Run(longer, SEEDS, extended, extend=True, progress=False).execute() == straight
 
 
 def test_nonfinite_detection_names_quantity_seed_and_epoch():

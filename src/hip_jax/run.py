@@ -37,6 +37,9 @@ def parser(prog: str = "python -m hip_jax.run") -> argparse.ArgumentParser:
                    help="'all' or a number: place the seed axis on a mesh of that many devices "
                    "(default: no mesh, the first device)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--extend", action="store_true",
+                   help="continue the run in --out, of a smaller train.env_steps, to this one "
+                   "(the metrics are those of a run with this budget from the start)")
     add_distributed_args(p)
     p.add_argument("--list", action="store_true", help="list the experiments and exit")
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
@@ -118,7 +121,7 @@ def main(argv=None) -> int:
 
         hip_jax.enable_compilation_cache()
         run = Run(config, args.seeds, out, offset=args.seed_offset, devices=devices,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, extend=args.extend)
     except ValueError as err:
         fail(str(err))
     print(f"run folder: {out}  (exp={args.exp} agent={args.agent} seeds={args.seeds} "

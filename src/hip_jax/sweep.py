@@ -45,6 +45,8 @@ def main(argv=None) -> int:
                    help="'all' or a number: a mesh of that many devices for the seeds "
                    "(default: no mesh, the first device)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--extend", action="store_true",
+                   help="continue every agent's run in --out to a larger train.env_steps")
     add_distributed_args(p)
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     args = p.parse_args(argv)
@@ -68,8 +70,8 @@ def main(argv=None) -> int:
         from hip_jax.training.runner import Run
 
         hip_jax.enable_compilation_cache()
-        runs = {a: Run(c, args.seeds, out / a, devices=devices, progress=not args.no_progress)
-                for a, c in configs.items()}
+        runs = {a: Run(c, args.seeds, out / a, devices=devices, progress=not args.no_progress,
+                       extend=args.extend) for a, c in configs.items()}
     except ValueError as err:
         fail(str(err))
     from hip_jax.report.plots import make_report

@@ -294,17 +294,8 @@ class Checkpointer:
             step = steps[-1]
         elif step not in steps:
             raise ValueError(f"step={step!r} has no complete checkpoint; available: {steps}")
-        self._manager.reload()
         where = os.path.join(self.directory, str(step))
-        try:
-            saved = self._manager.restore(
-                step, args=ocp.args.Composite(**{_META: ocp.args.JsonRestore()})
-            )[_META]
-            content = {"user": saved["user"], "manifest": saved["manifest"]}
-        except Exception as err:  # a missing or unreadable item or file
-            raise CheckpointCorruptError(f"{where}: metadata unreadable: {_short(err)}") from err
-        if "crc32" in saved and saved["crc32"] != _json_crc(content):
-            raise CheckpointCorruptError(f"{where}: metadata does not match its checksum")
+        saved = self._metadata(step)
         leaves, treedef = jax.tree_util.tree_flatten(like)
         _check_template(_manifest(like), saved["manifest"], step)
         targets = {}
@@ -338,6 +329,29 @@ class Checkpointer:
         out = [_rebuild(leaf, arrays.get(f"leaf_{i:06d}")) for i, leaf in enumerate(leaves)]
         return jax.tree_util.tree_unflatten(treedef, out), saved["user"]
 
+    def metadata(self, step: int) -> tuple[dict, list[dict]]:
+        """``(metadata, manifest)`` of a complete step, without its arrays: the saved dict and
+        every leaf's key path, shape and dtype. :class:`CheckpointCorruptError` if unreadable."""
+        if step not in self.all_steps():
+            raise ValueError(f"step={step!r} has no complete checkpoint; available: "
+                             f"{self.all_steps()}")
+        saved = self._metadata(step)
+        return saved["user"], saved["manifest"]
+
+    def _metadata(self, step: int) -> dict:
+        self._manager.reload()
+        where = os.path.join(self.directory, str(step))
+        try:
+            saved = self._manager.restore(
+                step, args=ocp.args.Composite(**{_META: ocp.args.JsonRestore()})
+            )[_META]
+            content = {"user": saved["user"], "manifest": saved["manifest"]}
+        except Exception as err:  # a missing or unreadable item or file
+            raise CheckpointCorruptError(f"{where}: metadata unreadable: {_short(err)}") from err
+        if "crc32" in saved and saved["crc32"] != _json_crc(content):
+            raise CheckpointCorruptError(f"{where}: metadata does not match its checksum")
+        return saved
+
     def restore_latest_valid(
         self, like: Any, agree: Callable[[bool], bool] | None = None
     ) -> tuple[int, Any, dict, list[int]]:
@@ -347,7 +361,8 @@ class Checkpointer:
         ``FileNotFoundError`` when there is no checkpoint at all.
 
         ``agree(ok) -> bool``: with several processes, whether every process restored the step
-        (each reads its own part of it); the default trusts this process alone.
+        (each reads its own part of it); the default trusts this process alone. ``like`` may
+        also be a function of the step that returns its template.
         """
         steps = self.all_steps()
         if not steps:
@@ -355,7 +370,7 @@ class Checkpointer:
         damaged, reasons = [], []
         for step in reversed(steps):
             try:
-                state, meta = self.restore(step, like=like)
+                state, meta = self.restore(step, like=like(step) if callable(like) else like)
                 ok, reason = True, ""
             except CheckpointCorruptError as err:
                 ok, reason = False, str(err)
@@ -371,15 +386,15 @@ class Checkpointer:
         raise NoUsableCheckpointError(
             f"no usable checkpoint in {self.directory}: " + "; ".join(reasons))
 
-    def set_aside(self, step: int) -> str:
-        """Rename the (damaged) folder of ``step`` to ``<step>.corrupt`` (``.corrupt.<n>`` if
+    def set_aside(self, step: int, why: str = "corrupt") -> str:
+        """Rename the (damaged) folder of ``step`` to ``<step>.<why>`` (``.<why>.<n>`` if
         taken): kept for inspection, no longer a step, so that ``step`` can be saved again."""
         if self.read_only:
             raise ValueError(f"set_aside(step={step}) on a read_only Checkpointer")
         source = os.path.join(self.directory, str(step))
-        target, n = f"{source}.corrupt", 1
+        target, n = f"{source}.{why}", 1
         while os.path.exists(target):
-            target, n = f"{source}.corrupt.{n}", n + 1
+            target, n = f"{source}.{why}.{n}", n + 1
         os.rename(source, target)
         self._manager.reload()
         return target

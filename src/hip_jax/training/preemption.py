@@ -144,8 +144,8 @@ def catch_signals(signals: tuple[int, ...] = SIGNALS) -> Iterator[StopRequest]:
 def agree(signum: int, gather: Callable | None = None) -> int:
     """The signal (0: none) on which the processes stop: this process's ``signum`` alone, or
     with several processes the largest of theirs, through ``gather`` (an allgather of a host
-    array, the runner's ``_to_host``), so that all stop at the same chunk. A single process
-    never calls ``gather``: it pays nothing."""
+    array, :func:`hip_jax.training.multihost.to_host`), so that all stop at the same chunk. A
+    single process never calls ``gather``: it pays nothing."""
     import jax
 
     if gather is None or jax.process_count() == 1:

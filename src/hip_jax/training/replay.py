@@ -304,3 +304,34 @@ def sample(buffer: Buffer, key: jax.Array, batch: int, length: int, context: int
     idx = jnp.clip(jnp.searchsorted(cum, draw, side="right"), 0, flags.shape[0] - 1)
     env, start = idx // buffer.capacity, idx % buffer.capacity
     return window(buffer, env, start, length, context, valid=jnp.broadcast_to(total > 0, (batch,)))
+
+
+def grow(buffer: Buffer, capacity: int) -> Buffer:
+    """The same buffer with ``capacity`` rows per environment (not fewer than it has), for a run
+    extended to a larger budget (:mod:`hip_jax.training.extension`). The new rows are empty, as
+    :func:`init` makes them, after the old ones. Any leading batch axes (seeds) are kept.
+
+    Only a buffer that never wrapped can grow: its rows then keep their positions, so every
+    window start, every context and every :func:`sample` draw (uniform over the start flags,
+    environment by environment) is the same as in a buffer that had the larger capacity from the
+    start. Host-side (not under ``jit``); the check that it never wrapped needs the counters on
+    this process (a buffer spread over several processes is taken as given).
+    """
+    old = buffer.capacity
+    check_int("replay.grow: capacity", capacity, old, f"an integer >= the buffer's {old}")
+    if capacity == old:
+        return buffer
+    if getattr(buffer.count, "is_fully_addressable", True):
+        written = int(jnp.max(buffer.count))
+        if written > old:
+            raise ValueError(f"replay.grow: the buffer wrapped ({written} rows written into "
+                             f"{old}); its rows cannot keep their positions")
+    axis = buffer.row.ndim - 1  # [..., E, C]: the capacity axis of every per-row array
+
+    def pad(x, value):
+        widths = [(0, 0)] * x.ndim
+        widths[axis] = (0, capacity - old)
+        return jnp.pad(x, widths, constant_values=value)
+
+    rows = {name: pad(getattr(buffer, name), 0) for name in _DATA + ("pos", "episode", "start")}
+    return buffer.replace(row=pad(buffer.row, -1), **rows)

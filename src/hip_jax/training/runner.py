@@ -10,7 +10,8 @@ diagnostics of :mod:`hip_jax.training.diagnostics`: ``eval_reward_mse``, and for
 
 Running again on an existing folder resumes from its last complete checkpoint (metrics written
 after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would; a
-damaged latest checkpoint is skipped for the one before, :mod:`hip_jax.training.checkpoint`). A
+damaged latest checkpoint is skipped for the one before, :mod:`hip_jax.training.checkpoint`);
+with ``extend`` it goes on to a larger ``train.env_steps`` (:mod:`hip_jax.training.extension`). A
 non-finite loss or parameter stops the run with :class:`NonFiniteError` naming the quantity, the
 seed and the epoch. Long runs: SIGTERM or SIGINT stop it at the next chunk boundary with a
 checkpoint, raising :class:`~hip_jax.training.preemption.Preempted`
@@ -30,7 +31,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import itertools
 import json
 import time
 from pathlib import Path
@@ -40,8 +40,11 @@ import numpy as np
 
 from hip_jax.checks import check_int
 from hip_jax.config import Config
-from hip_jax.training import preemption, run_folder, run_lock
+from hip_jax.training import extension, preemption, run_folder, run_lock
 from hip_jax.training.checkpoint import Checkpointer, NoUsableCheckpointError
+from hip_jax.training.multihost import barrier as _barrier
+from hip_jax.training.multihost import mesh_sharding as _mesh_sharding
+from hip_jax.training.multihost import to_host as _to_host
 from hip_jax.training.preemption import Preempted
 from hip_jax.training.run_folder import RunFolderError
 from hip_jax.training.run_log import (
@@ -83,48 +86,6 @@ def seed_keys(seeds: int, offset: int = 0) -> jax.Array:
     return keys_of(seed_ids(seeds, offset))
 
 
-BARRIER_TIMEOUT_S = 3600  # how long a process waits for the others before a gather
-_BARRIER_CALLS = itertools.count()
-
-
-def _barrier(name: str, timeout_s: int = BARRIER_TIMEOUT_S) -> None:
-    """Wait until every process gets here (the coordination service's barrier, no collective).
-
-    XLA's CPU (gloo) collectives give up after 30 s when one process reaches its first
-    collective long before the others, as happens when compile times differ by more than that
-    on a busy machine; a barrier in front of each gather makes the skew harmless.
-    """
-    from jax._src import distributed  # the client jax.distributed.initialize() made
-
-    client = getattr(getattr(distributed, "global_state", None), "client", None)
-    if client is not None:  # ids must be unique: every process counts its calls the same way
-        client.wait_at_barrier(f"{name}#{next(_BARRIER_CALLS)}", timeout_s * 1000)
-
-
-def _to_host(tree, name: str = "gather"):
-    """NumPy values of a (seed-sharded) pytree, every seed, on every process.
-
-    ``name``: what the processes wait for, in a barrier's id (several processes only).
-    """
-    if jax.process_count() == 1:
-        return jax.device_get(tree)
-    from jax.experimental import multihost_utils
-
-    jax.block_until_ready(tree)  # this process's part is done: the gather itself is quick
-    _barrier(f"hip_jax/{name}")
-    return multihost_utils.process_allgather(tree, tiled=True)
-
-
-def _mesh_sharding(devices, seeds: int):
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    devices = list(devices)
-    if seeds % len(devices):
-        raise ValueError(f"seeds={seeds} is invalid on {len(devices)} devices: allowed a "
-                         f"multiple of {len(devices)}")
-    return NamedSharding(Mesh(np.array(devices), ("seed",)), PartitionSpec("seed"))
-
-
 @dataclasses.dataclass
 class Run:
     """One agent of one experiment, ``seeds`` seeds vmapped (seed ids ``offset..``)."""
@@ -135,6 +96,7 @@ class Run:
     offset: int = 0
     devices: tuple = ()
     progress: bool = True
+    extend: bool = False  # a folder of the same run with a smaller budget goes on (extension)
 
     def __post_init__(self):
         self.run_dir = Path(self.run_dir)
@@ -206,8 +168,15 @@ class Run:
                     f"epochs in environment steps, format {FOLDER_FORMAT}): its checkpoints "
                     "cannot be resumed. Choose another --out or delete the folder")
             if old.get("config") != record["config"] or old.get("seeds") != self.seeds:
-                raise RunFolderError(f"run folder {self.run_dir} holds a different config or "
-                                     "seed count: choose another --out or delete it")
+                if not self.extend:
+                    raise RunFolderError(
+                        f"run folder {self.run_dir} holds a different config or seed count: "
+                        "choose another --out or delete it (or, to continue it to a larger "
+                        "train.env_steps, add --extend)")
+                record = extension.check(self.run_dir, old, record)
+                with self._writing("done.json", lambda: None):  # the run is not done any more
+                    (self.run_dir / run_folder.DONE).unlink(missing_ok=True)
+            record.setdefault("extended", old.get("extended", []))
         with self._writing("config.json", lambda: None):
             run_folder.write_json(self.run_dir, run_folder.CONFIG, record, indent=2,
                                   sort_keys=True)
@@ -275,11 +244,24 @@ class Run:
         later ones set aside, :meth:`Checkpointer.set_aside`), or a fresh state."""
         if ckpt.latest_step() is None:
             return 0, init(ids), []
+        several = jax.process_count() > 1
+        if jax.process_index() == 0:  # the last chunk of a smaller budget (extension) is not
+            short = extension.partial_chunks(  # a state of this run: go on from the one before
+                ckpt, self.config.train.eval_every, self.trainer.num_epochs)
+            with self._writing("checkpoints", ckpt.latest_step):
+                for step in short:
+                    ckpt.set_aside(step, extension.SET_ASIDE)
+        if several:
+            _barrier(f"hip_jax/{self.run_dir}/partial_chunks")
+        if ckpt.latest_step() is None:
+            raise RunFolderError(f"run folder {self.run_dir}: no checkpoint of a whole chunk to "
+                                 f"go on from: delete {ckpt.directory} to start the run over")
         template = jax.eval_shape(getattr(init, "jitted", init), ids)
         if self.sharding is not None:
             template = jax.tree_util.tree_map(
                 lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=self.sharding), template)
-        several = jax.process_count() > 1
+        saved = template  # a checkpoint of a smaller budget has a smaller replay (extension)
+        template = lambda step: extension.template_for(saved, ckpt.metadata(step)[1])  # noqa: E731
         agree = (lambda ok: bool(np.all(_to_host(np.asarray([ok], np.int32),
                                                  f"{self.run_dir}/restore")))) if several else None
         try:
@@ -293,7 +275,8 @@ class Run:
                     ckpt.set_aside(step)
         if damaged and several:
             _barrier(f"hip_jax/{self.run_dir}/set_aside")
-        return start, state, list(meta.get("eval_history", []))
+        return start, extension.grow(state, self.trainer.capacity), list(
+            meta.get("eval_history", []))
 
     def _execute(self, stop, lock, max_chunks):
         cfg, trainer = self.config, self.trainer

@@ -1,0 +1,117 @@
+"""Extending a run to a larger budget: ``python -m hip_jax.run ... train.env_steps=N --extend``.
+
+A curve still rising at the end of its budget is continued, not started over: the run folder of
+a run (finished or not) with the same config but a smaller ``train.env_steps`` goes on from its
+last checkpoint to the new budget, and its metrics are those a run with the larger budget from
+the start would have logged, bit for bit (``tests/test_runner.py``). Three things make it so:
+
+- **Only the budget may differ.** ``train.env_steps`` decides nothing inside the compiled
+  programs but the number of epochs, the replay capacity (``train.replay_steps=0``: the whole
+  run's rows) and the last chunk's epoch mask. Any other difference is refused (exit 2).
+- **Whole chunks only.** The old budget's last chunk may have run fewer epochs than a chunk has
+  (its mask stops at the budget); its checkpoint is not a state the longer run ever passes
+  through. Such checkpoints are set aside (``checkpoints/<step>.shorter-budget``) and the run
+  goes on from the last checkpoint of a whole chunk; its later metrics are recomputed.
+- **The replay grows** (:func:`hip_jax.training.replay.grow`): a buffer sized for the whole
+  old run never wrapped, so its rows keep their positions in the larger one and every sample
+  is the same. A checkpoint with the smaller buffer is read with a template of its own size
+  (:func:`template_for`), so a resumed or interrupted extension needs nothing more.
+
+``config.json`` records each extension under ``extended`` (the budgets before).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+
+from hip_jax.training import replay
+from hip_jax.training.checkpoint import CheckpointCorruptError
+from hip_jax.training.run_folder import RunFolderError
+
+SET_ASIDE = "shorter-budget"  # the suffix of a checkpoint folder of a partial last chunk
+_BUDGET = ("train", "env_steps")
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    keys = sorted(set(old) | set(new))
+    out = []
+    for k in keys:
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} -> {b!r}")
+    return out
+
+
+def check(run_dir, old: dict, new: dict) -> dict:
+    """The new ``config.json`` record for an extension of the folder's run ``old`` (its
+    ``config.json``) to ``new``, or :class:`RunFolderError` saying why it cannot be one."""
+    section, field = _BUDGET
+    before = dict(old.get("config", {}))
+    before[section] = {k: v for k, v in before.get(section, {}).items() if k != field}
+    after = dict(new["config"])
+    after[section] = {k: v for k, v in after[section].items() if k != field}
+    diff = _differences(before, after)
+    for key in ("seeds", "offset"):
+        if old.get(key) != new.get(key):
+            diff.append(f"{key}: {old.get(key)!r} -> {new.get(key)!r}")
+    if diff:
+        raise RunFolderError(f"run folder {run_dir} cannot be extended: only train.env_steps may "
+                             f"change, and {'; '.join(diff)}")
+    was, now = old["config"][section][field], new["config"][section][field]
+    if now < was:
+        raise RunFolderError(f"run folder {run_dir} cannot be extended to train.env_steps={now}: "
+                             f"allowed at least its {was}")
+    record = dict(new)
+    record["extended"] = list(old.get("extended", [])) + ([] if now == was else [was])
+    return record
+
+
+def saved_capacity(manifest: list[dict]) -> int | None:
+    """Replay rows per environment of a checkpoint, from its manifest (None if it has none)."""
+    for m in manifest:
+        if m["path"] == ".buffer.row":
+            return int(m["shape"][-1])
+    return None
+
+
+def template_for(template: Any, manifest: list[dict]) -> Any:
+    """``template`` (a train-state pytree of ``jax.ShapeDtypeStruct``) with the replay capacity
+    of the checkpoint whose manifest this is."""
+    have, saved = template.buffer.capacity, saved_capacity(manifest)
+    if saved is None or saved == have:
+        return template
+
+    def resize(x):
+        shape = list(x.shape)
+        shape[template.buffer.row.ndim - 1] = saved
+        return jax.ShapeDtypeStruct(tuple(shape), x.dtype, sharding=getattr(x, "sharding", None))
+
+    buf = template.buffer
+    rows = {name: resize(getattr(buf, name)) for name in
+            ("obs", "action", "reward", "terminal", "task", "pos", "episode", "row", "start")}
+    return template.replace(buffer=buf.replace(**rows))
+
+
+def grow(state: Any, capacity: int) -> Any:
+    """A restored train state with the replay grown to ``capacity`` rows per environment."""
+    if state.buffer.capacity == capacity:
+        return state
+    return state.replace(buffer=replay.grow(state.buffer, capacity))
+
+
+def partial_chunks(ckpt, epochs_per_chunk: int, num_epochs: int) -> list[int]:
+    """The complete checkpoints that end a chunk cut short by an earlier, smaller budget: their
+    epoch count is below ``step * epochs_per_chunk`` while the new budget has those epochs."""
+    out = []
+    for step in ckpt.all_steps():
+        try:
+            meta, _ = ckpt.metadata(step)
+        except CheckpointCorruptError:  # restoring it will set it aside as damaged
+            continue
+        if int(meta.get("epoch", -1)) < min(step * epochs_per_chunk, num_epochs):
+            out.append(step)
+    return out
