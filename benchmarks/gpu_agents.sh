@@ -1,27 +1,31 @@
 #!/usr/bin/env bash
-# The GPU study of one experiment (issues 4 and 13): paper preset, the three agents x SEEDS seeds,
-# as far as fits in MINUTES minutes. The three agents run as three processes on the one GPU at
-# once (each seeds-vmapped program is latency-bound), then the sweep statistics are computed from
-# whatever the runs reached. The runs go through the seed mesh (`--devices all`), the code path of
-# several GPUs.
+# The GPU study of one experiment (issues 4 and 13): the paper preset (or $PRESET), the three
+# agents x SEEDS seeds, as far as fits in MINUTES minutes. The three agents run as three
+# processes on the one GPU at once (each seeds-vmapped program is latency-bound), then the sweep
+# statistics are computed from whatever the runs reached. The runs go through the seed mesh
+# (`--devices all`), the code path of several GPUs.
 # Usage (on the GPU machine):
-#   bash benchmarks/gpu_agents.sh OUT_DIR MINUTES [EXP [SEEDS [key=value ...]]]
-# (default EXP halfcheetah_target_velocity_inter, SEEDS 5)
+#   [PRESET=smoke] bash benchmarks/gpu_agents.sh OUT_DIR MINUTES [EXP [SEEDS [key=value ...]]]
+# (default EXP halfcheetah_target_velocity_inter, SEEDS 5, PRESET paper). Issue 18 item 5, the
+# study with the adopted behaviour:
+#   PRESET=smoke bash benchmarks/gpu_agents.sh OUT 8 halfcheetah_target_velocity_pair_inter 5 \
+#     agent.behavior=dreamerv3_tanh train.env_steps=200000
 # Writes into OUT_DIR only a few flat files: the agents' logs, curves.png, summary.csv,
 # final_table.md and metrics.tgz (every seed's metrics.jsonl).
 set -u
 report=${1:?out dir}; minutes=${2:-8}; shift 2 || true
 exp=${1:-halfcheetah_target_velocity_inter}; shift || true
 seeds=${1:-5}; shift || true
+preset=${PRESET:-paper}
 out=$(mktemp -d)
 mkdir -p "$report"
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
 for agent in hip vanilla oracle; do
   timeout "$((minutes * 60))" python -m hip_jax.run --exp $exp --agent $agent --seeds "$seeds" \
-    --preset paper --devices all --out "$out/sweep/$agent" --no-progress "$@" > "$out/$agent.log" 2>&1 &
+    --preset "$preset" --devices all --out "$out/sweep/$agent" --no-progress "$@" > "$out/$agent.log" 2>&1 &
 done
 wait
-python -m hip_jax.plot "$out/sweep" --title "$exp (paper preset, partial, $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1))" || true
+python -m hip_jax.plot "$out/sweep" --title "$exp ($preset preset, partial, $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1))" || true
 cp "$out"/*.log "$report"/ 2>/dev/null
 cp "$out"/sweep/curves.png "$out"/sweep/summary.csv "$out"/sweep/final_table.md "$report"/ 2>/dev/null
 tar czf "$report/metrics.tgz" -C "$out" $(cd "$out" && find sweep -name metrics.jsonl -o -name config.json)

@@ -198,6 +198,14 @@ def test_extend_gives_the_metrics_of_the_larger_budget_from_the_start(runs, tmp_
     assert (extended / "checkpoints" / "3.shorter-budget").is_dir()
     # extending again to the same budget is a plain resume of a finished run
     assert Run(longer, SEEDS, extended, extend=True, progress=False).execute() == straight
+    # a run of one short chunk has nothing to go on from: extended, it starts over
+    short = experiments.apply_overrides(config, ["train.env_steps=160"])
+    assert Run(short, SEEDS, tmp_path / "short", progress=False).execute() is not None
+    assert Run(config, SEEDS, tmp_path / "short", extend=True, progress=False).execute() == \
+        runs["hip"][1]
+    for s in range(SEEDS):
+        assert strip(read_metrics(tmp_path / "short" / f"seed_{s}" / "metrics.jsonl")) == \
+            strip(read_metrics(folder / f"seed_{s}" / "metrics.jsonl"))
 
 
 def test_nonfinite_detection_names_quantity_seed_and_epoch():

@@ -11,7 +11,8 @@ the start would have logged, bit for bit (``tests/test_runner.py``). Three thing
 - **Whole chunks only.** The old budget's last chunk may have run fewer epochs than a chunk has
   (its mask stops at the budget); its checkpoint is not a state the longer run ever passes
   through. Such checkpoints are set aside (``checkpoints/<step>.shorter-budget``) and the run
-  goes on from the last checkpoint of a whole chunk; its later metrics are recomputed.
+  goes on from the last checkpoint of a whole chunk (or from the start, when the old run was
+  one short chunk); its later metrics are recomputed.
 - **The replay grows** (:func:`hip_jax.training.replay.grow`): a buffer sized for the whole
   old run never wrapped, so its rows keep their positions in the larger one and every sample
   is the same. A checkpoint with the smaller buffer is read with a template of its own size

@@ -253,9 +253,8 @@ class Run:
                     ckpt.set_aside(step, extension.SET_ASIDE)
         if several:
             _barrier(f"hip_jax/{self.run_dir}/partial_chunks")
-        if ckpt.latest_step() is None:
-            raise RunFolderError(f"run folder {self.run_dir}: no checkpoint of a whole chunk to "
-                                 f"go on from: delete {ckpt.directory} to start the run over")
+        if ckpt.latest_step() is None:  # the old run was one short chunk: start over
+            return 0, init(ids), []
         template = jax.eval_shape(getattr(init, "jitted", init), ids)
         if self.sharding is not None:
             template = jax.tree_util.tree_map(
