@@ -274,8 +274,10 @@ class Run:
                     ckpt.set_aside(step)
         if damaged and several:
             _barrier(f"hip_jax/{self.run_dir}/set_aside")
-        return start, extension.grow(state, self.trainer.capacity), list(
-            meta.get("eval_history", []))
+        grown = extension.grow(state, self.trainer.capacity)
+        if grown is not state and self.sharding is not None:  # the chunk takes the seed mesh
+            grown = jax.device_put(grown, self.sharding)
+        return start, grown, list(meta.get("eval_history", []))
 
     def _execute(self, stop, lock, max_chunks):
         cfg, trainer = self.config, self.trainer
