@@ -92,9 +92,8 @@ def template_for(template: Any, manifest: list[dict]) -> Any:
         return jax.ShapeDtypeStruct(tuple(shape), x.dtype, sharding=getattr(x, "sharding", None))
 
     buf = template.buffer
-    rows = {name: resize(getattr(buf, name)) for name in
-            ("obs", "action", "reward", "terminal", "task", "pos", "episode", "row", "start")}
-    return template.replace(buffer=buf.replace(**rows))
+    return template.replace(buffer=buf.replace(
+        **{name: resize(getattr(buf, name)) for name in replay.ROW_FIELDS}))
 
 
 def grow(state: Any, capacity: int) -> Any:

@@ -120,6 +120,7 @@ def _check_int(low: int, **values: int) -> None:
 
 
 _DATA = ("obs", "action", "reward", "terminal", "task")
+ROW_FIELDS = _DATA + ("pos", "episode", "row", "start")  # the [..., E, C, ...] arrays of a Buffer
 
 
 def init(num_envs: int, capacity: int, obs_size: int, action_size: int, task_size: int,
@@ -333,5 +334,5 @@ def grow(buffer: Buffer, capacity: int) -> Buffer:
         widths[axis] = (0, capacity - old)
         return jnp.pad(x, widths, constant_values=value)
 
-    rows = {name: pad(getattr(buffer, name), 0) for name in _DATA + ("pos", "episode", "start")}
-    return buffer.replace(row=pad(buffer.row, -1), **rows)
+    return buffer.replace(**{name: pad(getattr(buffer, name), -1 if name == "row" else 0)
+                             for name in ROW_FIELDS})  # init's values: row -1, the rest 0
