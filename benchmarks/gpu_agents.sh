@@ -1,4 +1,6 @@
 #!/usr/bin/env bash
+# (timeout --foreground: GNU timeout otherwise signals the whole process group too, so the run
+# may see two SIGTERMs and stop at once, losing its chunk.)
 # The GPU study of one experiment (issues 4 and 13): the paper preset (or $PRESET), the three
 # agents x SEEDS seeds, as far as fits in MINUTES minutes. The three agents run as three
 # processes on the one GPU at once (each seeds-vmapped program is latency-bound), then the sweep
@@ -11,18 +13,21 @@
 #   PRESET=smoke bash benchmarks/gpu_agents.sh OUT 8 halfcheetah_target_velocity_pair_inter 5 \
 #     agent.behavior=dreamerv3_tanh train.env_steps=200000
 # Writes into OUT_DIR only a few flat files: the agents' logs, curves.png, summary.csv,
-# final_table.md and metrics.tgz (every seed's metrics.jsonl).
+# final_table.md and metrics.tgz (every seed's metrics.jsonl). With RUNS=DIR the run folders
+# live in DIR (default: a fresh temporary folder), so that a second call on the same warm
+# machine continues the runs (a run folder that exists is resumed) instead of starting over.
 set -u
 report=${1:?out dir}; minutes=${2:-8}; shift 2 || true
 exp=${1:-halfcheetah_target_velocity_inter}; shift || true
 seeds=${1:-5}; shift || true
 preset=${PRESET:-paper}
-out=$(mktemp -d)
+out=${RUNS:-$(mktemp -d)}
+mkdir -p "$out"
 mkdir -p "$report"
 export XLA_PYTHON_CLIENT_MEM_FRACTION=0.3
 for agent in hip vanilla oracle; do
-  timeout "$((minutes * 60))" python -m hip_jax.run --exp $exp --agent $agent --seeds "$seeds" \
-    --preset "$preset" --devices all --out "$out/sweep/$agent" --no-progress "$@" > "$out/$agent.log" 2>&1 &
+  timeout --foreground -k 90 "$((minutes * 60))" python -m hip_jax.run --exp $exp --agent $agent --seeds "$seeds" \
+    --preset "$preset" --devices all --out "$out/sweep/$agent" --no-progress "$@" >> "$out/$agent.log" 2>&1 &
 done
 wait
 python -m hip_jax.plot "$out/sweep" --title "$exp ($preset preset, partial, $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1))" || true

@@ -71,7 +71,12 @@ def test_entries_fix_what_the_paper_gives():
     # Presets change sizes and budget, never what the experiment is.
     paper = experiments.build("hopper_mass_intra", "hip", "paper")
     tiny = experiments.build("hopper_mass_intra", "hip", "tiny")
-    assert paper.env == tiny.env and paper.agent == AgentConfig(task_source="inferred")
+    # the paper's agent, with the continuation model that the registry turns on for the robots
+    # that fall (results/pcont-per-robot/)
+    assert paper.env == tiny.env and paper.agent == AgentConfig(task_source="inferred", pcont=True)
+    for name in experiments.names():
+        cfg = experiments.get(name).config
+        assert cfg.agent.pcont == (cfg.env.name in ("hopper", "walker2d")), name
     forget = experiments.build("halfcheetah_target_velocity_intra_forget", "hip", "tiny")
     assert forget.agent.task_forgetting == 0.9
 

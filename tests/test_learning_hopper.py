@@ -30,7 +30,7 @@ from conftest import random_policy, smoke_run
 from hip_jax import experiments
 from hip_jax.training.trainer import Trainer
 
-OVERRIDES = ["agent.pcont=true"]
+OVERRIDES = ["agent.pcont=true"]  # also the registry's setting for Hopper (issue 18 item 7)
 
 
 def test_hip_dreamer_hopper_learns_to_stay_up(tmp_path):
