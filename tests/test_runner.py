@@ -152,7 +152,9 @@ def test_a_finished_run_is_not_rerun(runs):
 def test_run_folder_refuses_another_config(runs):
     folder, _, config = runs["oracle"]
     other = experiments.apply_overrides(config, ["agent.model_lr=1e-3"])
-    with pytest.raises(ValueError, match="different config"):
+    # the message names what differs (a registry change, say Hopper's agent.pcont in session 9,
+    # makes an old folder refuse the same command)
+    with pytest.raises(ValueError, match=r"different config .*agent\.model_lr: 0\.0006 -> 0\.001"):
         Run(other, SEEDS, folder, progress=False).execute()
 
 

@@ -47,6 +47,16 @@ def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def differences(old: dict, new: dict) -> list[str]:
+    """What differs between two ``config.json`` records, ``"field: old -> new"`` for every config
+    field (dotted), the seed count and the first seed."""
+    diff = _differences(old.get("config", {}), new.get("config", {}))
+    for key in ("seeds", "offset"):
+        if old.get(key) != new.get(key):
+            diff.append(f"{key}: {old.get(key)!r} -> {new.get(key)!r}")
+    return diff
+
+
 def check(run_dir, old: dict, new: dict) -> dict:
     """The new ``config.json`` record for an extension of the folder's run ``old`` (its
     ``config.json``) to ``new``, or :class:`RunFolderError` saying why it cannot be one."""
@@ -55,10 +65,7 @@ def check(run_dir, old: dict, new: dict) -> dict:
     before[section] = {k: v for k, v in before.get(section, {}).items() if k != field}
     after = dict(new["config"])
     after[section] = {k: v for k, v in after[section].items() if k != field}
-    diff = _differences(before, after)
-    for key in ("seeds", "offset"):
-        if old.get(key) != new.get(key):
-            diff.append(f"{key}: {old.get(key)!r} -> {new.get(key)!r}")
+    diff = differences({**old, "config": before}, {**new, "config": after})
     if diff:
         raise RunFolderError(f"run folder {run_dir} cannot be extended: only train.env_steps may "
                              f"change, and {'; '.join(diff)}")

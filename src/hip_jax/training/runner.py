@@ -170,9 +170,10 @@ class Run:
             if old.get("config") != record["config"] or old.get("seeds") != self.seeds:
                 if not self.extend:
                     raise RunFolderError(
-                        f"run folder {self.run_dir} holds a different config or seed count: "
-                        "choose another --out or delete it (or, to continue it to a larger "
-                        "train.env_steps, add --extend)")
+                        f"run folder {self.run_dir} holds a different config or seed count "
+                        f"({'; '.join(extension.differences(old, record))}): choose another "
+                        "--out or delete it (or, to continue it to a larger train.env_steps, "
+                        "add --extend)")
                 record = extension.check(self.run_dir, old, record)
                 with self._writing("done.json", lambda: None):  # the run is not done any more
                     (self.run_dir / run_folder.DONE).unlink(missing_ok=True)
