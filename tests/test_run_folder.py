@@ -8,7 +8,8 @@ import os
 
 import pytest
 
-from hip_jax.training import run_folder
+from hip_jax import experiments
+from hip_jax.training import extension, run_folder
 
 
 def _records(epochs):
@@ -51,3 +52,20 @@ def test_rewrites_are_atomic(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         run_folder.write_json(tmp_path, run_folder.DONE, {"a": 1})
     assert not (tmp_path / run_folder.DONE).exists()
+
+
+def test_a_refused_folder_names_what_differs_and_caps_the_list():
+    """The message of a run folder that holds another run (``Run._write_config``) lists the
+    fields that differ, at most 6 and then how many more."""
+    def record(config, seeds=2):
+        return dict(config=json.loads(json.dumps(config.to_dict())), seeds=seeds, offset=0)
+    hopper = experiments.build("hopper", "hip", "tiny")
+    assert extension.differences(record(hopper), record(experiments.apply_overrides(
+        hopper, ["agent.pcont=false"]), seeds=3)) == ["agent.pcont: True -> False",
+                                                      "seeds: 2 -> 3"]
+    other = experiments.build("cheetah_4", "hip", "paper")
+    every = extension.differences(record(hopper), record(other))
+    capped = extension.differences(record(hopper), record(other), 6)
+    assert len(every) > 7 and capped == every[:6] + [f"{len(every) - 6} more"]
+    assert extension.differences(record(hopper), record(hopper), 6) == []
+

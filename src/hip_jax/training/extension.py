@@ -47,13 +47,16 @@ def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def differences(old: dict, new: dict) -> list[str]:
+def differences(old: dict, new: dict, limit: int | None = None) -> list[str]:
     """What differs between two ``config.json`` records, ``"field: old -> new"`` for every config
-    field (dotted), the seed count and the first seed."""
+    field (dotted), the seed count and the first seed; with ``limit``, the first ``limit`` of
+    them and ``"N more"`` (another experiment differs in dozens of fields)."""
     diff = _differences(old.get("config", {}), new.get("config", {}))
     for key in ("seeds", "offset"):
         if old.get(key) != new.get(key):
             diff.append(f"{key}: {old.get(key)!r} -> {new.get(key)!r}")
+    if limit is not None and len(diff) > limit:
+        diff = diff[:limit] + [f"{len(diff) - limit} more"]
     return diff
 
 

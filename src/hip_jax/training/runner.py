@@ -171,7 +171,7 @@ class Run:
                 if not self.extend:
                     raise RunFolderError(
                         f"run folder {self.run_dir} holds a different config or seed count "
-                        f"({'; '.join(extension.differences(old, record))}): choose another "
+                        f"({'; '.join(extension.differences(old, record, 6))}): choose another "
                         "--out or delete it (or, to continue it to a larger train.env_steps, "
                         "add --extend)")
                 record = extension.check(self.run_dir, old, record)
