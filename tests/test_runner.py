@@ -154,8 +154,17 @@ def test_run_folder_refuses_another_config(runs):
     other = experiments.apply_overrides(config, ["agent.model_lr=1e-3"])
     # the message names what differs (a registry change, say Hopper's agent.pcont in session 9,
     # makes an old folder refuse the same command)
-    with pytest.raises(ValueError, match=r"different config .*agent\.model_lr: 0\.0006 -> 0\.001"):
+    with pytest.raises(ValueError, match=r"different config, .*agent\.model_lr: 0\.0006 -> 0\.001"):
         Run(other, SEEDS, folder, progress=False).execute()
+    # Another first seed (--seed-offset) would restore seeds 0..'s checkpoints under the seed
+    # folders of others: refused too, with or without --extend.
+    with pytest.raises(RunFolderError, match=r"different config, seed count or first seed "
+                                             r"\(offset: 0 -> 5\)"):
+        Run(config, SEEDS, folder, offset=5, progress=False).execute()
+    with pytest.raises(RunFolderError, match=r"only train.env_steps may change, and offset: "
+                                             r"0 -> 5"):
+        Run(config, SEEDS, folder, offset=5, extend=True, progress=False).execute()
+    assert not (folder / f"seed_{5}").exists()
 
 
 def test_run_folder_of_the_old_format_is_refused(runs, tmp_path, capsys):

@@ -167,10 +167,12 @@ class Run:
                     f"{old.get('format', 1)}: whole episodes per epoch; this version counts "
                     f"epochs in environment steps, format {FOLDER_FORMAT}): its checkpoints "
                     "cannot be resumed. Choose another --out or delete the folder")
-            if old.get("config") != record["config"] or old.get("seeds") != self.seeds:
+            if (old.get("config") != record["config"] or old.get("seeds") != self.seeds
+                    or old.get("offset", 0) != self.offset):  # the checkpoints hold its seeds
                 if not self.extend:
                     raise RunFolderError(
-                        f"run folder {self.run_dir} holds a different config or seed count "
+                        f"run folder {self.run_dir} holds a different config, seed count or "
+                        "first seed "
                         f"({'; '.join(extension.differences(old, record, 6))}): choose another "
                         "--out or delete it (or, to continue it to a larger train.env_steps, "
                         "add --extend)")
