@@ -1,0 +1,209 @@
+"""Environment, training and run configuration: :class:`EnvConfig` (which world and how it
+changes, Appendix C), :class:`TrainConfig` (the step-counted protocol, Algorithm 1) and
+:class:`Config` (one run; ``hip_jax.training.trainer`` and the command line read it)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from hip_jax.config.agent import AgentConfig
+from hip_jax.config.fields import set_int
+
+# When the perturbation values change (Appendix C; hip_jax.envs.perturbations uses these too):
+# "none" (nominal), "inter" (at every reset), "intra" (also every ``period`` environment steps).
+SCHEDULES = ("none", "inter", "intra")
+DEFAULT_PERIOD = 200
+EVAL_TASKS = ("fixed", "random")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Which environment, which non-stationarity (Appendix C), and the action repeat R.
+
+    name: an entry of ``hip_jax.envs.names()``; perturbations: families (``hip_jax.envs``);
+    schedule: ``"none"``, ``"inter"`` (resampled at every reset) or ``"intra"`` (also every
+    ``period`` environment steps); ranges: ``((family, (low, high)), ...)`` overrides of the
+    paper's ranges; levels: 0 (values continuous in their range, the paper) or k >= 2 (uniform
+    over k evenly spaced values of each range, ends included: a reduced task set). The name
+    and families are checked against the registry by ``envs.make``
+    when the trainer is built, before anything compiles. MuJoCo solver options, passed to
+    ``envs.make`` under the same names (``hip_jax.envs.solver``): solver_iterations,
+    ls_iterations (0 = the environment's default, ``envs.locomotion.SOLVER_DEFAULTS``; 100 and 50
+    are Gymnasium's exact setting), eulerdamp (False disables MuJoCo's implicit joint damping of
+    the Euler integrator: HalfCheetah only).
+    """
+
+    name: str = "halfcheetah"
+    perturbations: tuple = ()
+    schedule: str = "none"
+    period: int = DEFAULT_PERIOD
+    ranges: tuple = ()
+    levels: int = 0
+    action_repeat: int = 2
+    solver_iterations: int = 0
+    ls_iterations: int = 0
+    eulerdamp: bool = True
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"EnvConfig.name={self.name!r} is invalid: allowed a non-empty "
+                             "environment name (see hip_jax.envs.names())")
+        object.__setattr__(self, "perturbations", tuple(self.perturbations))
+        if not all(isinstance(p, str) for p in self.perturbations):
+            raise ValueError(f"EnvConfig.perturbations={self.perturbations!r} is invalid: "
+                             "allowed a tuple of family names")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"EnvConfig.schedule={self.schedule!r} is invalid: allowed one of "
+                             f"{SCHEDULES}")
+        set_int(self, "period", 1)
+        set_int(self, "action_repeat", 1)
+        set_int(self, "levels", 0)
+        if self.levels == 1:
+            raise ValueError("EnvConfig.levels=1 is invalid: allowed 0 (continuous values) or an "
+                             "integer >= 2")
+        for name in ("solver_iterations", "ls_iterations"):
+            set_int(self, name, 0, "an integer >= 1, or 0 for the environment's default")
+        if not isinstance(self.eulerdamp, bool):
+            raise ValueError(f"EnvConfig.eulerdamp={self.eulerdamp!r} is invalid: allowed True "
+                             "(MuJoCo's default) or False")
+        if isinstance(self.ranges, dict):
+            object.__setattr__(self, "ranges", tuple(sorted(self.ranges.items())))
+        ranges = []
+        for item in self.ranges:
+            try:
+                family, (low, high) = item
+                low, high = float(low), float(high)
+            except (TypeError, ValueError):
+                raise ValueError(f"EnvConfig.ranges={self.ranges!r} is invalid: allowed "
+                                 "((family, (low, high)), ...)") from None
+            if not low <= high:
+                raise ValueError(f"EnvConfig.ranges[{family!r}]=({low}, {high}) is invalid: "
+                                 "allowed low <= high")
+            ranges.append((str(family), (low, high)))
+        object.__setattr__(self, "ranges", tuple(ranges))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The schedule of Algorithm 1 (Appendix B.2), counted in environment steps as in Dreamer v1,
+    and the run's bookkeeping.
+
+    An *epoch* is ``train_steps * num_envs`` updates, then ``epoch_steps`` environment steps of
+    collection in every environment (the environments are reset when their episode ends, so
+    episodes run on across epochs). With the defaults (1 environment, 100 updates per 1,000
+    steps) this is Dreamer v1's train ratio, whatever the length of the episodes.
+
+    num_envs: environments per seed (1 reproduces the paper). train_steps: C, gradient updates
+    per epoch and environment. epoch_steps: environment steps per environment per epoch, 0 =
+    the episode length. seed_steps: environment steps of uniformly random actions, all
+    environments together, before the first update (Dreamer v1's prefill: 5,000 = 5 episodes of
+    1,000). env_steps: the budget of environment steps (action repeat included, prefill
+    included); the run ends with the epoch that reaches it. eval_every: epochs between
+    evaluations (one compiled chunk). eval_episodes: X whole episodes, run in parallel, the
+    policy acting from the first step. eval_tasks: ``"fixed"`` (the same evaluation episodes
+    for every agent, seed and evaluation: fixed keys, and the tasks spread over the task space,
+    ``Env.reset_evaluation``: target velocities at evenly spaced quantiles of their range, every
+    DMC task in turn) or ``"random"`` (fresh draws from the run's key at every evaluation).
+    context_warmup: the first ``context_size`` agent steps
+    of every *collected* episode use uniform random actions (the paper's "initial context
+    chunk collected using random actions"); off by default because robots that fall (Hopper,
+    Walker2d) end 96-99% of their episodes within those 20 random actions, so their collected
+    data would never show the policy at work; evaluation never takes random actions.
+    episode_length: environment steps per episode, 0 = the environment's (1,000).
+    replay_steps: replay capacity in rows (agent steps plus one row per episode start) per
+    environment, 0 = the whole run's. checkpoint_every: chunks between checkpoints (a run
+    stopped by SIGTERM or SIGINT checkpoints the chunk it stops at too); keep_checkpoints: how
+    many are kept, at least 2, so that a damaged latest one falls back to the one before.
+    """
+
+    num_envs: int = 1
+    train_steps: int = 100
+    epoch_steps: int = 0
+    seed_steps: int = 5000
+    env_steps: int = 1_000_000
+    eval_every: int = 25
+    eval_episodes: int = 10
+    eval_tasks: str = "fixed"
+    context_warmup: bool = False
+    episode_length: int = 0
+    replay_steps: int = 0
+    checkpoint_every: int = 1
+    keep_checkpoints: int = 3
+
+    def __post_init__(self):
+        for name in ("num_envs", "train_steps", "seed_steps", "env_steps", "eval_every",
+                     "eval_episodes", "checkpoint_every"):
+            set_int(self, name, 1)
+        set_int(self, "keep_checkpoints", 2, "an integer >= 2 (a damaged latest checkpoint falls "
+             "back to the one before)")
+        for name in ("epoch_steps", "episode_length", "replay_steps"):
+            set_int(self, name, 0)
+        if self.eval_tasks not in EVAL_TASKS:
+            raise ValueError(f"TrainConfig.eval_tasks={self.eval_tasks!r} is invalid: allowed one "
+                             f"of {EVAL_TASKS}")
+        if not isinstance(self.context_warmup, bool):
+            raise ValueError(f"TrainConfig.context_warmup={self.context_warmup!r} is invalid: "
+                             "allowed true or false")
+
+    def episode_env_steps(self, env_episode_length: int) -> int:
+        if self.episode_length and self.episode_length > env_episode_length:
+            raise ValueError(f"TrainConfig.episode_length={self.episode_length} is invalid: "
+                             f"allowed 0 or at most the environment's {env_episode_length}")
+        return self.episode_length or env_episode_length
+
+    def episode_steps(self, env_episode_length: int, action_repeat: int) -> int:
+        """Agent steps of a whole (evaluation) episode."""
+        return -(-self.episode_env_steps(env_episode_length) // action_repeat)
+
+    def epoch_agent_steps(self, env_episode_length: int, action_repeat: int) -> int:
+        """Agent steps collected per environment in one epoch."""
+        env = self.epoch_steps or self.episode_env_steps(env_episode_length)
+        return -(-env // action_repeat)
+
+    def prefill_agent_steps(self, action_repeat: int) -> int:
+        """Agent steps of random actions per environment before training."""
+        return -(-self.seed_steps // (self.num_envs * action_repeat))
+
+    def num_epochs(self, env_episode_length: int, action_repeat: int) -> int:
+        per_epoch = self.num_envs * self.epoch_agent_steps(env_episode_length,
+                                                           action_repeat) * action_repeat
+        seed = self.num_envs * self.prefill_agent_steps(action_repeat) * action_repeat
+        return max(1, math.ceil((self.env_steps - seed) / per_epoch))
+
+    def num_chunks(self, env_episode_length: int, action_repeat: int) -> int:
+        return math.ceil(self.num_epochs(env_episode_length, action_repeat) / self.eval_every)
+
+    def replay_capacity(self, env_episode_length: int, action_repeat: int) -> int:
+        """Rows per environment: the whole run's agent steps, plus one row per episode start
+        for episodes averaging at least two agent steps (and the two forced starts)."""
+        if self.replay_steps:
+            return self.replay_steps
+        total = (self.prefill_agent_steps(action_repeat) + self.num_epochs(
+            env_episode_length, action_repeat) * self.epoch_agent_steps(env_episode_length,
+                                                                        action_repeat))
+        return total + -(-total // 2) + 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """One run: environment, agent and training configuration, and the experiment's name."""
+
+    env: EnvConfig = EnvConfig()
+    agent: AgentConfig = AgentConfig()
+    train: TrainConfig = TrainConfig()
+    name: str = "custom"
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> Config:
+        def ranges(r):
+            return tuple((f, tuple(b)) for f, b in r)
+
+        env = dict(d.get("env", {}))
+        if "ranges" in env:
+            env["ranges"] = ranges(env["ranges"])
+        return Config(env=EnvConfig(**env), agent=AgentConfig(**d.get("agent", {})),
+                      train=TrainConfig(**d.get("train", {})), name=d.get("name", "custom"))
