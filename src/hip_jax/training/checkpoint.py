@@ -22,7 +22,7 @@ and rebuilds each leaf as the template's kind: typed PRNG keys (``jax.random.key
 ``jax.random.key_data``) come back as typed keys of the template's implementation, raw ``uint32``
 keys as arrays, NumPy arrays as NumPy arrays, JAX arrays on the template's sharding (or the default
 device), Python and NumPy scalars as scalars of the same type. Zero-size leaves, which orbax
-refuses to write, are kept in the manifest only.
+refuses to write, are kept in the manifest only (`hip_jax.training.checkpoint_leaves`).
 
 Damaged checkpoints: the manifest also holds the CRC-32 of every leaf's bytes as saved (of the
 host copy; leaves spread over several processes, which no process sees whole, have none), and
@@ -42,16 +42,15 @@ from __future__ import annotations
 import json
 import os
 import warnings
-import zlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
 from hip_jax.checks import check_int
+from hip_jax.training import checkpoint_leaves as leaves_io
 
 __all__ = ["CheckpointCorruptError", "Checkpointer", "CorruptCheckpointWarning",
            "NoUsableCheckpointError"]
@@ -69,104 +68,6 @@ class CorruptCheckpointWarning(UserWarning):
     """A damaged checkpoint step was skipped for an earlier one."""
 
 _STATE, _META = "state", "metadata"
-
-
-def _is_key(x: Any) -> bool:
-    dtype = getattr(x, "dtype", None)
-    return dtype is not None and jnp.issubdtype(dtype, jax.dtypes.prng_key)
-
-
-def _key_impl(x: Any) -> Any:
-    """The PRNG implementation of a typed key array or of its ``ShapeDtypeStruct``
-    (``jax.random.key_impl``; its ``str`` is the name, e.g. ``threefry2x32``)."""
-    found = []
-
-    def probe(k):
-        found.append(jax.random.key_impl(k))
-        return k
-
-    jax.eval_shape(probe, jax.ShapeDtypeStruct(x.shape, x.dtype))
-    return found[0]
-
-
-def _kind(x: Any) -> str:
-    """How a leaf is rebuilt on restore: key:<impl>, jax, numpy, npscalar, or py:<type>."""
-    if _is_key(x):
-        return f"key:{_key_impl(x)}"
-    if isinstance(x, (jax.Array, jax.ShapeDtypeStruct)):
-        return "jax"
-    if isinstance(x, np.ndarray):
-        return "numpy"
-    if isinstance(x, np.generic):
-        return "npscalar"
-    if isinstance(x, (bool, int, float)):
-        return "py:" + type(x).__name__
-    raise ValueError(
-        f"unsupported leaf of type {type(x).__name__}; allowed: jax.Array (incl. typed PRNG keys), "
-        "jax.ShapeDtypeStruct (templates only), numpy.ndarray, numpy scalars, bool, int, float"
-    )
-
-
-def _spec(x: Any) -> tuple[tuple[int, ...], np.dtype]:
-    """Shape and dtype of the stored array of a leaf (key data for typed keys)."""
-    if _is_key(x):
-        x = jax.eval_shape(jax.random.key_data, jax.ShapeDtypeStruct(x.shape, x.dtype))
-    elif not isinstance(x, (jax.Array, jax.ShapeDtypeStruct, np.ndarray)):
-        x = np.asarray(x)
-    return tuple(int(d) for d in x.shape), np.dtype(x.dtype)
-
-
-def _manifest(tree: Any) -> list[dict]:
-    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
-    out = []
-    for path, leaf in leaves:
-        kind = _kind(leaf)
-        shape, dtype = _spec(leaf)
-        out.append(
-            {
-                "path": jax.tree_util.keystr(path),
-                "kind": kind,
-                "shape": list(shape),
-                "dtype": str(dtype),
-            }
-        )
-    return out
-
-
-def _stored(leaf: Any) -> Any:
-    """The array orbax writes for a leaf. Before an asynchronous ``save`` returns, orbax copies
-    JAX arrays off the device and deep-copies NumPy arrays (its ``NumpyHandler`` default), so the
-    caller may donate or mutate them afterwards (tested)."""
-    if _is_key(leaf):
-        return jax.random.key_data(leaf)
-    if isinstance(leaf, (jax.Array, np.ndarray)):
-        return leaf
-    return np.asarray(leaf)
-
-
-def _crc(value: Any) -> int | None:
-    """CRC-32 of the bytes of a stored array (None for an array no process sees whole)."""
-    if isinstance(value, jax.Array) and not value.is_fully_addressable:
-        return None
-    array = np.ascontiguousarray(np.asarray(value)).reshape(-1)
-    return zlib.crc32(array.view(np.uint8))
-
-
-def _json_crc(content: Any) -> int:
-    return zlib.crc32(json.dumps(content, sort_keys=True).encode())
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"{type(x).__name__} is not JSON serialisable")
-
-
-def _device_sharding(leaf: Any) -> jax.sharding.Sharding:
-    sharding = getattr(leaf, "sharding", None)
-    return sharding if sharding is not None else jax.sharding.SingleDeviceSharding(jax.devices()[0])
 
 
 class Checkpointer:
@@ -242,21 +143,21 @@ class Checkpointer:
         if not isinstance(metadata, Mapping):
             raise ValueError(f"metadata of type {type(metadata).__name__}; allowed: a dict")
         try:
-            user = json.loads(json.dumps(dict(metadata), default=_json_default))
+            user = json.loads(json.dumps(dict(metadata), default=leaves_io.json_default))
         except (TypeError, ValueError) as err:
             raise ValueError(f"metadata is not JSON serialisable: {err}") from None
         leaves = jax.tree_util.tree_leaves(state)
-        manifest = _manifest(state)
+        manifest = leaves_io.manifest(state)
         arrays = {}
         for i, (leaf, m) in enumerate(zip(leaves, manifest, strict=True)):
             if int(np.prod(m["shape"])) > 0:
-                arrays[f"leaf_{i:06d}"] = _stored(leaf)
-                m["crc32"] = _crc(arrays[f"leaf_{i:06d}"])
+                arrays[f"leaf_{i:06d}"] = leaves_io.stored(leaf)
+                m["crc32"] = leaves_io.crc(arrays[f"leaf_{i:06d}"])
         content = {"user": user, "manifest": manifest}
         args = ocp.args.Composite(
             **{
                 _STATE: ocp.args.StandardSave(arrays),
-                _META: ocp.args.JsonSave({**content, "crc32": _json_crc(content)}),
+                _META: ocp.args.JsonSave({**content, "crc32": leaves_io.json_crc(content)}),
             }
         )
         if not self._manager.save(step, args=args, force=True):
@@ -297,14 +198,14 @@ class Checkpointer:
         where = os.path.join(self.directory, str(step))
         saved = self._metadata(step)
         leaves, treedef = jax.tree_util.tree_flatten(like)
-        _check_template(_manifest(like), saved["manifest"], step)
+        leaves_io.check_template(leaves_io.manifest(like), saved["manifest"], step)
         targets = {}
         for i, leaf in enumerate(leaves):
-            shape, dtype = _spec(leaf)
+            shape, dtype = leaves_io.spec(leaf)
             if int(np.prod(shape)) == 0:
                 continue
             sharding = (
-                _device_sharding(leaf)
+                leaves_io.device_sharding(leaf)
                 if isinstance(leaf, (jax.Array, jax.ShapeDtypeStruct))
                 else None
             )
@@ -321,12 +222,13 @@ class Checkpointer:
             value = arrays.get(f"leaf_{i:06d}")
             expected = m.get("crc32")  # absent in checkpoints older than the checksums
             if value is not None and expected is not None:
-                got = _crc(value)
+                got = leaves_io.crc(value)
                 if got is not None and got != expected:
                     raise CheckpointCorruptError(
                         f"{where}: leaf {m['path']} does not match its checksum (crc32 {got}, "
                         f"saved {expected})")
-        out = [_rebuild(leaf, arrays.get(f"leaf_{i:06d}")) for i, leaf in enumerate(leaves)]
+        out = [leaves_io.rebuild(leaf, arrays.get(f"leaf_{i:06d}"))
+               for i, leaf in enumerate(leaves)]
         return jax.tree_util.tree_unflatten(treedef, out), saved["user"]
 
     def metadata(self, step: int) -> tuple[dict, list[dict]]:
@@ -348,7 +250,7 @@ class Checkpointer:
             content = {"user": saved["user"], "manifest": saved["manifest"]}
         except Exception as err:  # a missing or unreadable item or file
             raise CheckpointCorruptError(f"{where}: metadata unreadable: {_short(err)}") from err
-        if "crc32" in saved and saved["crc32"] != _json_crc(content):
+        if "crc32" in saved and saved["crc32"] != leaves_io.json_crc(content):
             raise CheckpointCorruptError(f"{where}: metadata does not match its checksum")
         return saved
 
@@ -403,40 +305,3 @@ class Checkpointer:
 def _short(err: BaseException, limit: int = 300) -> str:
     text = f"{type(err).__name__}: {err}".replace("\n", " ")
     return text if len(text) <= limit else text[:limit] + "..."
-
-
-def _check_template(have: list[dict], saved: list[dict], step: int) -> None:
-    if len(have) != len(saved):
-        raise ValueError(
-            f"template has {len(have)} leaves, checkpoint step {step} has {len(saved)}; "
-            f"template paths {[m['path'] for m in have][:8]}..., "
-            f"saved paths {[m['path'] for m in saved][:8]}..."
-        )
-    for h, s in zip(have, saved, strict=True):
-        if h["path"] != s["path"]:
-            raise ValueError(f"template leaf {h['path']} where checkpoint has {s['path']}")
-        both_keys = h["kind"].startswith("key:") and s["kind"].startswith("key:")
-        if both_keys and h["kind"] != s["kind"]:
-            raise ValueError(f"leaf {h['path']}: template {h['kind']}, checkpoint {s['kind']}")
-        if list(h["shape"]) != list(s["shape"]) or h["dtype"] != s["dtype"]:
-            raise ValueError(
-                f"leaf {h['path']}: template {h['dtype']}{list(h['shape'])}, "
-                f"checkpoint {s['dtype']}{list(s['shape'])}"
-            )
-
-
-def _rebuild(template: Any, value: Any) -> Any:
-    """One restored leaf as the template leaf's kind."""
-    shape, dtype = _spec(template)
-    if value is None:  # zero-size leaf, never written
-        value = np.zeros(shape, dtype)
-    if _is_key(template):
-        data = jax.device_put(value, _device_sharding(template))
-        return jax.random.wrap_key_data(data, impl=_key_impl(template))
-    if isinstance(template, (jax.Array, jax.ShapeDtypeStruct)):
-        return jax.device_put(value, _device_sharding(template))
-    if isinstance(template, np.ndarray):
-        return np.array(value, dtype=dtype, copy=True)
-    if isinstance(template, np.generic):
-        return template.dtype.type(np.asarray(value).item())
-    return type(template)(np.asarray(value).item())
