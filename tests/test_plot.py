@@ -144,6 +144,30 @@ def test_report_carries_the_reference_and_the_diagnostics(tmp_path):
     assert per_row.max() > 200 and np.argmax(per_row) > image.shape[0] // 2  # low on the axes
 
 
+def test_report_at_a_step_compares_runs_at_equal_budget(sweep, tmp_path):
+    """--at-step: hip's seed 2 stopped at 6,000 env steps, so ``common`` is 6,000 and every
+    seed's "final" is its evaluation there; an integer cuts at that step; a step before any
+    evaluation or a bad value is refused (exit 2 on the command line)."""
+    runs = plot.find_runs(sweep)
+    assert plot.common_eval_step(runs) == 6000
+    paths = plot.make_report(sweep, out=tmp_path / "c" / "curves.png", reps=100,
+                             at_step="common")
+    with open(paths["summary"], newline="") as f:
+        rows = {(r["agent"], int(r["seed"])): r for r in csv.DictReader(f)}
+    assert {int(r["final_eval_env_steps"]) for r in rows.values()} == {6000}
+    assert float(rows[("dreamer", 1)]["final_eval_return"]) == _ret("dreamer", 1, 5)
+    assert float(rows[("hip", 0)]["best_eval_return"]) == _ret("hip", 0, 5)
+    assert "| dreamer | 2 | 6000 |" in open(paths["table"]).read()
+    paths = plot.make_report(sweep, out=tmp_path / "i" / "curves.png", reps=100, at_step=4500)
+    with open(paths["summary"], newline="") as f:
+        assert {int(r["final_eval_env_steps"]) for r in csv.DictReader(f)} == {4000}
+    with pytest.raises(ValueError, match="no evaluation at or before it"):
+        plot.make_report(sweep, out=tmp_path / "e" / "curves.png", at_step=1000)
+    with pytest.raises(SystemExit) as exc:
+        plot_command.main([str(sweep), "--out", str(tmp_path / "x.png"), "--at-step", "soon"])
+    assert exc.value.code == 2
+
+
 def test_cli(sweep, tmp_path):
     out = tmp_path / "cli.png"
     assert plot_command.main([str(sweep / "hip"), "--out", str(out), "--reps", "100"]) == 0

@@ -1,4 +1,5 @@
-"""``python -m hip_jax.plot DIR [--out FILE]``: curves and tables of a run or sweep folder.
+"""``python -m hip_jax.plot DIR [--out FILE] [--at-step N|common]``: curves and tables of a run
+or sweep folder.
 
 Reads every ``seed_<k>/metrics.jsonl`` below ``DIR`` and writes ``curves.png``, ``summary.csv``
 and ``final_table.md`` (:mod:`hip_jax.report.plots` says what each holds).
@@ -25,13 +26,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     parser.add_argument("--title", help="figure title (default: the folder name)")
+    parser.add_argument("--at-step", help="report the runs as they were at N env steps, or "
+                        "'common': at the largest evaluation step every seed of every agent "
+                        "reached (runs stopped at different points compare at equal budget)")
     args = parser.parse_args(argv)
+    at_step = args.at_step
+    if at_step is not None and at_step != "common":
+        try:
+            at_step = int(at_step)
+        except ValueError:
+            parser.error(f"--at-step {at_step!r}: allowed an integer >= 1 or 'common'")
     if not os.path.isdir(args.directory):
         parser.error(f"directory {args.directory!r} does not exist or is not a folder")
     if args.reps < 1:
         parser.error(f"--reps {args.reps}: must be >= 1")
     try:
-        paths = make_report(args.directory, args.out, args.reps, args.seed, args.title)
+        paths = make_report(args.directory, args.out, args.reps, args.seed, args.title,
+                            at_step)
     except ValueError as err:
         parser.error(str(err))
     for path in paths.values():

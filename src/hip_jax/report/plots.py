@@ -1,7 +1,9 @@
 """Learning curves, per-seed summary and final-performance table of a run or a sweep.
 
-``python -m hip_jax.plot DIR [--out FILE]`` reads every ``seed_<k>/metrics.jsonl`` below ``DIR``
-and writes, next to ``FILE`` (default ``DIR/curves.png``):
+``python -m hip_jax.plot DIR [--out FILE] [--at-step N|common]`` reads every
+``seed_<k>/metrics.jsonl`` below ``DIR`` and writes, next to ``FILE`` (default
+``DIR/curves.png``), with "final" meaning each seed's last evaluation (with ``--at-step``: its
+last at or before N env steps; ``common``: the largest step every seed of every agent reached):
 
 - ``curves.png``: evaluation return vs environment steps, one line per agent, the IQM over seeds
   with its 95% stratified-bootstrap band (:mod:`hip_jax.report.analysis`; the paper's Section 4
@@ -45,6 +47,7 @@ from hip_jax.training import run_folder
 
 __all__ = [
     "AgentRuns",
+    "common_eval_step",
     "eval_matrix",
     "final_scores",
     "find_runs",
@@ -52,6 +55,7 @@ __all__ = [
     "plot_curves",
     "read_metrics",
     "summary_rows",
+    "up_to",
     "write_final_table",
     "write_summary_csv",
 ]
@@ -120,6 +124,26 @@ def find_runs(directory: str | os.PathLike) -> list[AgentRuns]:
             runs.append(AgentRuns(agent, here, dict(sorted(records.items()))))
             subdirs[:] = [d for d in subdirs if not _SEED_DIR.match(d)]
     return runs
+
+
+def common_eval_step(runs: Sequence[AgentRuns]) -> int:
+    """The largest env-step count at which every seed of every agent has evaluated: where runs
+    that stopped at different points (a partial sweep, a preempted study) compare at equal
+    budget."""
+    steps = [set(_evals(recs)) for run in runs for recs in run.records.values()]
+    shared = set.intersection(*steps) if steps else set()
+    if not shared:
+        raise ValueError("--at-step common: no evaluation step is shared by every seed of "
+                         "every agent")
+    return int(max(shared))
+
+
+def up_to(runs: Sequence[AgentRuns], env_steps: int) -> list[AgentRuns]:
+    """The runs cut after ``env_steps``: every record of more env steps left out, so that
+    "final" means the last evaluation at or before ``env_steps``."""
+    return [dataclasses.replace(run, records={
+        seed: [r for r in recs if r["env_steps"] <= env_steps]
+        for seed, recs in run.records.items()}) for run in runs]
 
 
 def _evals(records: Sequence[dict], key: str = "eval_return") -> dict[float, float]:
@@ -344,12 +368,28 @@ def make_report(
     reps: int = 2000,
     seed: int = 0,
     title: str | None = None,
+    at_step: int | str | None = None,
 ) -> dict[str, str]:
     """Write curves PNG (``out``, default ``directory/curves.png``), ``summary.csv`` and
-    ``final_table.md`` (next to the PNG). Returns their paths by name."""
+    ``final_table.md`` (next to the PNG). Returns their paths by name.
+
+    ``at_step``: report the runs as they were at that many env steps (an int), or at the
+    largest evaluation step that every seed of every agent reached (``"common"``); default:
+    each seed's last evaluation."""
     runs = find_runs(directory)
     if not runs:
         raise ValueError(f"no seed_<k>/metrics.jsonl found under {os.fspath(directory)!r}")
+    if at_step == "common":
+        at_step = common_eval_step(runs)
+    if at_step is not None:
+        if isinstance(at_step, bool) or not isinstance(at_step, int) or at_step < 1:
+            raise ValueError(f"--at-step {at_step!r} is invalid: allowed an integer >= 1 or "
+                             "'common'")
+        runs = up_to(runs, at_step)
+        if not any(_evals(recs) for run in runs for recs in run.records.values()):
+            raise ValueError(f"--at-step {at_step}: no evaluation at or before it")
+        title = (title if title is not None else os.path.basename(os.path.abspath(directory))
+                 ) + f" (at {at_step} env steps)"
     out = os.fspath(out) if out is not None else os.path.join(directory, "curves.png")
     folder = os.path.dirname(os.path.abspath(out))
     os.makedirs(folder, exist_ok=True)
