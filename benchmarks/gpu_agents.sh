@@ -13,8 +13,8 @@
 #   PRESET=smoke bash benchmarks/gpu_agents.sh OUT 8 halfcheetah_target_velocity_pair_inter 5 \
 #     agent.behavior=dreamerv3_tanh train.env_steps=200000
 # Writes into OUT_DIR only a few flat files: the agents' logs, curves.png, summary.csv,
-# final_table.md and metrics.tgz (every seed's metrics.jsonl). With RUNS=DIR the run folders
-# live in DIR (default: a fresh temporary folder), so that a second call on the same warm
+# final_table.md, final_table_common.md (at the step every seed reached) and metrics.tgz
+# (every seed's metrics.jsonl). With RUNS=DIR the run folders live in DIR (default: a fresh temporary folder), so that a second call on the same warm
 # machine continues the runs (a run folder that exists is resumed) instead of starting over.
 set -u
 report=${1:?out dir}; minutes=${2:-8}; shift 2 || true
@@ -33,6 +33,9 @@ wait
 python -m hip_jax.plot "$out/sweep" --title "$exp ($preset preset, partial, $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1))" || true
 cp "$out"/*.log "$report"/ 2>/dev/null
 cp "$out"/sweep/curves.png "$out"/sweep/summary.csv "$out"/sweep/final_table.md "$report"/ 2>/dev/null
+# the agents stop at different points when the time is up: the table at equal budget too
+python -m hip_jax.plot "$out/sweep" --at-step common --out "$out/common/curves.png" &&
+  cp "$out"/common/final_table.md "$report"/final_table_common.md
 tar czf "$report/metrics.tgz" -C "$out" $(cd "$out" && find sweep -name metrics.jsonl -o -name config.json)
 for agent in hip vanilla oracle; do
   echo "== $agent"; grep -v "warp\|GLFW\|warn" "$out/$agent.log" | tail -3
