@@ -14,8 +14,9 @@
 #     agent.behavior=dreamerv3_tanh train.env_steps=200000
 # Writes into OUT_DIR only a few flat files: the agents' logs, curves.png, summary.csv,
 # final_table.md, final_table_common.md (at the step every seed reached) and metrics.tgz
-# (every seed's metrics.jsonl). With RUNS=DIR the run folders live in DIR (default: a fresh temporary folder), so that a second call on the same warm
-# machine continues the runs (a run folder that exists is resumed) instead of starting over.
+# (every seed's metrics.jsonl). With RUNS=DIR the run folders live in DIR (default: a fresh
+# temporary folder), so that a second call on the same warm machine continues the runs (a run
+# folder that exists is resumed) instead of starting over.
 set -u
 report=${1:?out dir}; minutes=${2:-8}; shift 2 || true
 exp=${1:-halfcheetah_target_velocity_inter}; shift || true
