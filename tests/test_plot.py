@@ -157,7 +157,8 @@ def test_report_at_a_step_compares_runs_at_equal_budget(sweep, tmp_path):
     assert {int(r["final_eval_env_steps"]) for r in rows.values()} == {6000}
     assert float(rows[("dreamer", 1)]["final_eval_return"]) == _ret("dreamer", 1, 5)
     assert float(rows[("hip", 0)]["best_eval_return"]) == _ret("hip", 0, 5)
-    assert "| dreamer | 2 | 6000 |" in open(paths["table"]).read()
+    table = open(paths["table"]).read()
+    assert "| dreamer | 2 | 6000 |" in table and "at or before 6000 env steps" in table
     paths = plot.make_report(sweep, out=tmp_path / "i" / "curves.png", reps=100, at_step=4500)
     with open(paths["summary"], newline="") as f:
         assert {int(r["final_eval_env_steps"]) for r in csv.DictReader(f)} == {4000}

@@ -290,9 +290,11 @@ def final_scores(run: AgentRuns) -> tuple[np.ndarray, list[int]]:
 
 
 def write_final_table(
-    runs: Sequence[AgentRuns], path: str | os.PathLike, reps: int = 2000, seed: int = 0
+    runs: Sequence[AgentRuns], path: str | os.PathLike, reps: int = 2000, seed: int = 0,
+    at_step: int | None = None,
 ) -> str:
-    """Markdown table of IQM / mean / median of the seeds' final evaluation returns (95% CI)."""
+    """Markdown table of IQM / mean / median of the seeds' final evaluation returns (95% CI);
+    ``at_step``: the runs were cut there (:func:`up_to`), and the table says so."""
     scores, steps = {}, {}
     for run in runs:
         s, x = final_scores(run)
@@ -311,7 +313,8 @@ def write_final_table(
                                       by_agent[row["agent"]].records.values()) if v is not None]
                 row[column] = f"{np.mean(values):.3g}" if values else "-"
         text += (
-            "Final evaluation return per seed (its last evaluation); "
+            "Final evaluation return per seed (its last evaluation"
+            + ("" if at_step is None else f" at or before {at_step} env steps") + "); "
             f"{reps} stratified bootstrap resamples. task R^2 (held out by episode) and reward "
             "MSE: means over seeds at the final evaluation.\n\n"
             + analysis.markdown_table(rows, extra_columns=("Env steps", "task R^2",
@@ -397,5 +400,6 @@ def make_report(
     return {
         "curves": plot_curves(runs, out, title=title, reps=reps, seed=seed),
         "summary": write_summary_csv(runs, os.path.join(folder, "summary.csv")),
-        "table": write_final_table(runs, os.path.join(folder, "final_table.md"), reps, seed),
+        "table": write_final_table(runs, os.path.join(folder, "final_table.md"), reps, seed,
+                                   at_step),
     }
