@@ -164,7 +164,7 @@ def test_run_folder_refuses_another_config(runs):
     with pytest.raises(RunFolderError, match=r"only train.env_steps may change, and offset: "
                                              r"0 -> 5"):
         Run(config, SEEDS, folder, offset=5, extend=True, progress=False).execute()
-    assert not (folder / f"seed_{5}").exists()
+    assert not (folder / "seed_5").exists()
 
 
 def test_run_folder_of_the_old_format_is_refused(runs, tmp_path, capsys):
