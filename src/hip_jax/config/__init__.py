@@ -1,10 +1,5 @@
 """Frozen, validated configuration (``agent``: AgentConfig; ``run``: EnvConfig, TrainConfig,
-Config; ``fields``: the shared checks).
-
-:class:`AgentConfig` holds every hyperparameter of the agent (task inference, HiP-RSSM, behaviour
-learning). Defaults follow the paper (Appendix B.3: set encoder 240 units, latent task of 20
-dimensions, context of N = 20 transitions, KL balancing, target critic) and Dreamer v1 for
-everything the paper leaves to it (Hafner et al. 2020, ``dreamer.py`` ``define_config``).
+Config; ``fields``: the shared checks). Where the defaults come from: ``agent``'s docstring.
 
 A config is a hashable frozen dataclass, so it can be closed over by jitted functions. Bad values
 raise ``ValueError`` on construction, before anything compiles::

@@ -168,7 +168,7 @@ class Run:
                     f"epochs in environment steps, format {FOLDER_FORMAT}): its checkpoints "
                     "cannot be resumed. Choose another --out or delete the folder")
             if (old.get("config") != record["config"] or old.get("seeds") != self.seeds
-                    or old.get("offset", 0) != self.offset):  # the checkpoints hold its seeds
+                    or old.get("offset") != self.offset):  # the checkpoints hold its seeds
                 if not self.extend:
                     raise RunFolderError(
                         f"run folder {self.run_dir} holds a different config, seed count or "
