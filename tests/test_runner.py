@@ -98,6 +98,11 @@ def test_every_agent_trains_and_logs_finite_metrics(runs, agent):
             (ev["eval_return[swingup]"] + ev["eval_return[spin]"]) / 2, ev["eval_return"],
             rtol=1e-5, atol=1e-4)
         assert ev["eval_return_still[spin]"] is not None and 0 <= ev["eval_action_abs"] <= 1
+        # the spread over the episodes (one per level here): the median of two is their mean
+        levels = [ev["eval_return[swingup]"], ev["eval_return[spin]"]]
+        np.testing.assert_allclose(ev["eval_return_median"], np.mean(levels), rtol=1e-5,
+                                   atol=1e-4)
+        np.testing.assert_allclose(ev["eval_return_min"], min(levels), rtol=1e-5, atol=1e-4)
     # Different seeds, different runs.
     assert [r["model_loss"] for r in logs[0]] != [r["model_loss"] for r in logs[1]]
     assert (folder / "config.json").exists() and (folder / "done.json").exists()

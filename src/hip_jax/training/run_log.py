@@ -1,6 +1,6 @@
 """The host side of a run's log: what the runner writes per chunk (``metrics.jsonl`` records,
-TensorBoard scalars, the progress bar), the per-task-level evaluation, and the check for
-non-finite metrics. Host-side NumPy only."""
+TensorBoard scalars, the progress bar), the per-task-level evaluation and the spread over the
+evaluation episodes, and the check for non-finite metrics. Host-side NumPy only."""
 
 from __future__ import annotations
 
@@ -52,6 +52,16 @@ def log_chunk(c: int, per_chunk: int, epochs: dict, evaluation: dict, seed_dirs,
         run_folder.append_metrics(d / run_folder.METRICS, records)
     for w in writers:
         w.flush()
+
+
+def episode_spread_metrics(episodes: dict) -> dict[str, np.ndarray]:
+    """The spread of a seed's evaluation returns over its episodes: ``eval_return_median`` and
+    ``eval_return_min`` ``[S]``. The median tells a policy that lost its gait (every episode
+    low) from one episode that failed (the mean drops, the median does not): issue 18 item 8,
+    where four episodes' mean could not tell them apart (results/behaviour-search, stage 5)."""
+    returns = np.asarray(episodes["returns"], np.float64)  # [S, E]
+    return {"eval_return_median": np.median(returns, axis=1),
+            "eval_return_min": returns.min(axis=1)}
 
 
 def task_level_metrics(env, episodes: dict) -> dict[str, np.ndarray]:

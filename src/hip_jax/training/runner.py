@@ -3,7 +3,8 @@
 The run folder's layout and files are those of :mod:`hip_jax.training.run_folder`.
 
 The last record of every chunk in ``metrics.jsonl`` carries the evaluation: every key the
-trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length`` and the
+trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length``, the
+median and lowest return over the episodes, ``eval_return_median`` and ``eval_return_min``, and the
 diagnostics of :mod:`hip_jax.training.diagnostics`: ``eval_reward_mse``, and for HiP-Dreamer
 ``task_var_start``/``_mid``/``_end`` and ``task_r2``); the other records of the chunk hold
 ``null`` for them.
@@ -49,6 +50,7 @@ from hip_jax.training.preemption import Preempted
 from hip_jax.training.run_folder import RunFolderError
 from hip_jax.training.run_log import (
     close_quietly,
+    episode_spread_metrics,
     first_nonfinite,
     log_chunk,
     progress,
@@ -332,6 +334,7 @@ class Run:
                 n_active = int(active.sum())  # the last chunk stops at the budget
                 epochs = {k: np.asarray(v)[:, :n_active] for k, v in metrics["epochs"].items()}
                 evaluation = {k: np.asarray(v) for k, v in metrics["eval"].items()}
+                evaluation.update(episode_spread_metrics(metrics["episodes"]))
                 evaluation.update(task_level_metrics(trainer.env, metrics["episodes"]))
                 problem = first_nonfinite(epochs, c * epochs_per_chunk)
                 if problem:
