@@ -28,6 +28,7 @@ import pytest
 from hip_jax import experiments
 from hip_jax import run as run_command
 from hip_jax.training.run_folder import read_metrics
+from hip_jax.training.run_log import episode_spread_metrics
 from hip_jax.training.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys
 from hip_jax.training.trainer import Trainer
 
@@ -222,6 +223,16 @@ def test_extend_gives_the_metrics_of_the_larger_budget_from_the_start(runs, tmp_
     for s in range(SEEDS):
         assert strip(read_metrics(tmp_path / "short" / f"seed_{s}" / "metrics.jsonl")) == \
             strip(read_metrics(folder / f"seed_{s}" / "metrics.jsonl"))
+
+
+def test_episode_spread_metrics_on_planted_returns():
+    """The median and lowest return per seed, over its evaluation episodes (issue 18 item 8):
+    one failed episode moves the mean, not the median."""
+    returns = np.array([[700.0, 710.0, -300.0, 690.0, 705.0], [5.0, -3.0, 0.0, 1.0, 2.0]])
+    got = episode_spread_metrics({"returns": returns})
+    np.testing.assert_array_equal(got["eval_return_median"], [700.0, 1.0])
+    np.testing.assert_array_equal(got["eval_return_min"], [-300.0, -3.0])
+    assert returns[0].mean() < got["eval_return_median"][0] - 150
 
 
 def test_nonfinite_detection_names_quantity_seed_and_epoch():

@@ -3,11 +3,12 @@
 The run folder's layout and files are those of :mod:`hip_jax.training.run_folder`.
 
 The last record of every chunk in ``metrics.jsonl`` carries the evaluation: every key the
-trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length``, the
-median and lowest return over the episodes, ``eval_return_median`` and ``eval_return_min``, and the
+trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length`` and the
 diagnostics of :mod:`hip_jax.training.diagnostics`: ``eval_reward_mse``, and for HiP-Dreamer
-``task_var_start``/``_mid``/``_end`` and ``task_r2``); the other records of the chunk hold
-``null`` for them.
+``task_var_start``/``_mid``/``_end`` and ``task_r2``), and what the runner computes from its
+per-episode returns: their median and lowest value (``eval_return_median``,
+``eval_return_min``) and the returns per task level (``eval_return[LEVEL]``, ...). The other
+records of the chunk hold ``null`` for them.
 
 Running again on an existing folder resumes from its last complete checkpoint (metrics written
 after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would; a
