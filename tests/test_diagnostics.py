@@ -24,13 +24,22 @@ import pytest
 
 from hip_jax import experiments
 from hip_jax.report import latents
-from hip_jax.training.diagnostics import evaluation_metrics, heldout_r2, linear_r2, solve_spd
+from hip_jax.training.diagnostics import (
+    change_metrics,
+    change_steps,
+    evaluation_metrics,
+    heldout_r2,
+    linear_r2,
+    solve_spd,
+)
 from hip_jax.training.runner import Run
 from hip_jax.training.trainer import Trainer
 
 EXP = "pendulum_2"
 SEEDS = 2
 TASK_KEYS = {"task_r2", "task_r2_in_sample", "task_var_start", "task_var_mid", "task_var_end"}
+CHANGE_KEYS = {"eval_reward_after_change", "eval_reward_rest", "eval_changes"}
+INTRA = "halfcheetah_target_velocity_intra"
 EVAL_KEYS = {"eval_return", "eval_return_std", "eval_return_still", "eval_length",
              "eval_reward_mse", "eval_action_abs"}
 
@@ -172,6 +181,64 @@ def test_metric_definitions_on_a_planted_trace():
     assert "task_r2" not in evaluation_metrics(trace, "inferred", 0)
 
 
+def _changes_by_loops(task, alive, action_repeat, window):
+    """The after-a-change split of ``change_metrics``, written with plain loops."""
+    t_len, e_len = alive.shape
+    after = np.zeros((t_len, e_len), bool)
+    changes = 0
+    for e in range(e_len):
+        last = None
+        for t in range(t_len):
+            both = alive[t, e] and t > 0 and alive[t - 1, e]
+            if both and (task[t, e] != task[t - 1, e]).any():
+                last, changes = t, changes + 1
+            recent = last is not None and (t - last) * action_repeat < window
+            after[t, e] = bool(alive[t, e]) and recent
+    return after, (alive > 0) & ~after, changes / e_len
+
+
+def test_change_metrics_on_a_planted_intra_trace():
+    """Steps within the window after a change of the task vector, against the rest: the reward
+    per step and the held-out task R^2 of each part, checked against loops; a redraw equal to
+    the old value is no change, and a dead step is neither part."""
+    rng = np.random.default_rng(0)
+    t_len, e_len, repeat, window = 12, 4, 2, 6  # the window: 3 agent steps
+    levels = np.array([-1.5, 1.5], np.float32)
+    task = np.zeros((t_len, e_len, 1), np.float32)
+    for e in range(e_len):
+        for seg in range(3):  # a redraw every 4 agent steps (period 8 env steps)
+            task[seg * 4:(seg + 1) * 4, e, 0] = levels[rng.integers(2)]
+    task[4:8, 0, 0] = -task[0, 0, 0]  # episode 0 changes at step 4 ...
+    task[8:, 0, 0] = task[4, 0, 0]  # ... and not at step 8 (an equal redraw)
+    alive = np.ones((t_len, e_len), np.float32)
+    alive[10:, 3] = 0.0  # episode 3 ends after step 9
+    reward = rng.normal(size=(t_len, e_len)).astype(np.float32)
+    l_mean = (task + 0.3 * rng.normal(size=task.shape)).astype(np.float32)
+    trace = {k: jnp.asarray(v) for k, v in dict(alive=alive, reward=reward, task=task,
+                                                 task_input=l_mean).items()}
+    changed, since = change_steps(trace["task"], trace["alive"])
+    assert bool(changed[4, 0]) and not bool(changed[8, 0]) and int(since[6, 0]) == 2
+    after, rest, changes = _changes_by_loops(task, alive, repeat, window)
+    assert after[4:7, 0].all() and not after[7, 0] and not after[8:, 0].any()
+    m = {k: float(v) for k, v in change_metrics(trace, repeat, "inferred", 1, window).items()}
+    assert m["eval_changes"] == pytest.approx(changes)
+    assert m["eval_reward_after_change"] == pytest.approx(reward[after].mean(), rel=1e-6)
+    assert m["eval_reward_rest"] == pytest.approx(reward[rest].mean(), rel=1e-6)
+    flat = lambda v: jnp.asarray(v.reshape((-1,) + v.shape[2:]))
+    group = jnp.asarray(np.broadcast_to(np.arange(e_len), (t_len, e_len)).reshape(-1))
+    for name, part in (("after_change", after), ("rest", rest)):
+        expected = heldout_r2(flat(l_mean), flat(task), flat(part.astype(np.float32)), group,
+                              e_len)
+        assert m[f"task_r2_{name}"] == pytest.approx(float(expected), abs=1e-6)
+    assert m["task_r2_rest"] > 0.5  # l tracks the planted task
+    assert set(change_metrics(trace, repeat, "none", 1, window)) == {
+        "eval_reward_after_change", "eval_reward_rest", "eval_changes"}
+    constant = dict(trace, task=jnp.zeros_like(trace["task"]))
+    m0 = change_metrics(constant, repeat, "inferred", 1, window)
+    assert float(m0["eval_changes"]) == 0.0 and math.isnan(float(m0["eval_reward_after_change"]))
+    assert float(m0["eval_reward_rest"]) == pytest.approx(reward[alive > 0].mean(), rel=1e-6)
+
+
 # ------------------------------------------------------------------------------ a tiny run
 def _eval_shape(name: str, agent: str) -> dict:
     trainer = Trainer(experiments.build(name, agent, "tiny"))
@@ -183,6 +250,8 @@ def _eval_shape(name: str, agent: str) -> dict:
 @pytest.mark.parametrize("name, agent, extra", [
     (EXP, "vanilla", set()), (EXP, "oracle", set()), (EXP, "hip", TASK_KEYS),
     ("pendulum_swingup", "hip", TASK_KEYS - {"task_r2", "task_r2_in_sample"}),  # no task vector
+    (INTRA, "vanilla", CHANGE_KEYS),  # intra-episode changes: the after-a-change split
+    (INTRA, "hip", TASK_KEYS | CHANGE_KEYS | {"task_r2_after_change", "task_r2_rest"}),
 ])
 def test_evaluation_keys_per_agent(name, agent, extra):
     shapes = _eval_shape(name, agent)

@@ -35,6 +35,18 @@ call, see :func:`solve_spd`):
   taken at step t - 1; the first step of an episode (no reward yet) and the steps after the
   episode ended are left out, the observation that ends an episode (termination or time limit)
   and its reward are in.
+
+How fast ``l`` follows a change (paper, Appendix C.4, Fig. 10: "a breaking point in the latent
+task inference mechanism when the target velocity changes every 200 environmental steps"):
+:func:`change_metrics`, logged for entries with ``schedule="intra"``, splits the valid steps of
+the evaluation episodes into those within :data:`CHANGE_WINDOW` environment steps after a task
+change inside the episode (the oracle task vector in force differs from the step before) and the
+rest, and reports for each part the mean reward per agent step (``eval_reward_after_change``,
+``eval_reward_rest``) and, for HiP-Dreamer with a task vector, the held-out task R^2 on those
+steps only (``task_r2_after_change``, ``task_r2_rest``); ``eval_changes`` counts the changes
+(per evaluation episode, averaged). A boundary of the schedule whose redraw happens to equal the
+old value (two levels: half of them) is no change. The first steps of an episode (empty context)
+belong to the rest.
 """
 
 from __future__ import annotations
@@ -42,11 +54,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["evaluation_metrics", "heldout_r2", "linear_r2", "solve_spd"]
+__all__ = ["CHANGE_WINDOW", "change_metrics", "evaluation_metrics", "heldout_r2", "linear_r2",
+           "solve_spd"]
 
 # Task dimensions whose sum of squares about the mean is below this fraction of their sum of
 # squares about zero count as constant (float32 rounding of the mean of a constant).
 CONSTANT_TOL = 1e-8
+# Environment steps after a task change that count as "just after" it (the claims issue's 50).
+CHANGE_WINDOW = 50
 
 
 def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -169,4 +184,54 @@ def evaluation_metrics(trace: dict, task_source: str, task_size: int) -> dict:
         group = jnp.broadcast_to(jnp.arange(episodes), alive.shape).reshape(-1)
         out["task_r2"] = heldout_r2(x, y, w, group, episodes)
         out["task_r2_in_sample"] = linear_r2(x, y, w)
+    return out
+
+
+def change_steps(task: jax.Array, alive: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(changed [T, E], since [T, E])`` from the task vectors ``task [T, E, K]`` in force at
+    each step: ``changed[t]`` where step t and t - 1 are steps of the episode and their task
+    vectors differ; ``since[t]`` the agent steps since the newest change at or before t (a large
+    number before the episode's first change)."""
+    prev_alive = jnp.concatenate([jnp.zeros_like(alive[:1]), alive[:-1]])
+    differs = jnp.any(task[1:] != task[:-1], axis=tuple(range(2, task.ndim)))
+    differs = jnp.concatenate([jnp.zeros_like(differs[:1]), differs])
+    changed = differs & (alive > 0) & (prev_alive > 0)
+    never = jnp.iinfo(jnp.int32).max // 2
+
+    def step(since, c):
+        since = jnp.where(c, 0, jnp.minimum(since + 1, never))
+        return since, since
+
+    _, since = jax.lax.scan(step, jnp.full(changed.shape[1:], never, jnp.int32), changed)
+    return changed, since
+
+
+def change_metrics(trace: dict, action_repeat: int, task_source: str, task_size: int,
+                   window: int = CHANGE_WINDOW) -> dict:
+    """The after-a-change diagnostics of the module docstring, from :meth:`Trainer.run_episodes`'
+    record (``alive``, ``reward``, ``task``; ``task_input`` for HiP-Dreamer). A step is "after a
+    change" when it began fewer than ``window`` environment steps after the change: ``since *
+    action_repeat < window``. Parts with no step give NaN."""
+    alive = trace["alive"]
+    changed, since = change_steps(trace["task"], alive)
+    valid = alive > 0
+    after = valid & (since * action_repeat < window)
+    rest = valid & ~after
+
+    def mean(x, m):
+        n = m.sum()
+        return jnp.where(n > 0, jnp.where(m, x, 0.0).sum() / jnp.maximum(n, 1), jnp.nan)
+
+    reward = trace["reward"]
+    out = dict(eval_reward_after_change=mean(reward, after), eval_reward_rest=mean(reward, rest),
+               eval_changes=changed.sum() / alive.shape[1])
+    if task_source == "inferred" and task_size > 0:
+        flat = lambda v: v.reshape((-1,) + v.shape[2:])
+        episodes = alive.shape[1]
+        group = jnp.broadcast_to(jnp.arange(episodes), alive.shape).reshape(-1)
+        x, y = flat(trace["task_input"]), flat(trace["task"])
+        for name, part in (("after_change", after), ("rest", rest)):
+            w = flat(part.astype(jnp.float32))
+            r2 = heldout_r2(x, y, w, group, episodes)
+            out[f"task_r2_{name}"] = jnp.where(part.sum() > 0, r2, jnp.nan)
     return out

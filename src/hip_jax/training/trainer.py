@@ -51,7 +51,7 @@ from hip_jax.model.policy import PolicyState
 from hip_jax.model.update import behaviour_diagnostics, update_step
 from hip_jax.pytree import all_finite
 from hip_jax.training import replay
-from hip_jax.training.diagnostics import evaluation_metrics
+from hip_jax.training.diagnostics import change_metrics, evaluation_metrics
 
 MODES = ("random", "explore", "eval", "still")
 # The key of the fixed evaluation episodes (``TrainConfig.eval_tasks="fixed"``): the same for
@@ -354,7 +354,8 @@ class Trainer:
         (``eval_return_still``: standing still, the reference a curve is read against), the
         mean |action| of the policy (``eval_action_abs``) and the diagnostics of
         :func:`hip_jax.training.diagnostics.evaluation_metrics` (``eval_reward_mse``;
-        ``task_var_*`` and, with a task vector, ``task_r2`` for HiP-Dreamer).
+        ``task_var_*`` and, with a task vector, ``task_r2`` for HiP-Dreamer; for
+        ``schedule="intra"``, :func:`~hip_jax.training.diagnostics.change_metrics`).
 
         ``episodes=True``: ``(metrics, per_episode)`` with the per-episode ``return``,
         ``still``, ``action_abs`` ``[E]`` and ``task`` ``[E, K]`` (the oracle task vector at the
@@ -373,6 +374,9 @@ class Trainer:
                        eval_action_abs=action_abs.mean(),
                        **evaluation_metrics(record, self.config.agent.task_source,
                                             self.env.task_size))
+        if self.config.env.schedule == "intra":  # how fast l follows a change (Fig. 10)
+            metrics.update(change_metrics(record, self.config.env.action_repeat,
+                                          self.config.agent.task_source, self.env.task_size))
         if not episodes:
             return metrics
         # the per-episode return from the record (the same sum; the metrics above keep the
