@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -338,6 +339,26 @@ def test_latents_cli_draws_the_panels(hip_run, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     both = matplotlib.image.imread(tmp_path / "both.png")
     assert both.shape[1] > 2.5 * both.shape[0]
+
+
+def test_latents_recorded_from_the_last_checkpoint_are_the_finished_runs(hip_run, tmp_path):
+    """``--record``: the latents of a run's newest checkpoint, as a stopped run would give them,
+    equal those the finished run recorded at its end, array for array."""
+    folder, _ = hip_run
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    (copy / "latents.npz").unlink()
+    (copy / "latents.png").unlink(missing_ok=True)
+    proc = cli(copy, "--record")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (copy / "latents.png").exists()
+    new, old = latents.load_latents(copy), latents.load_latents(folder)
+    assert sorted(new) == sorted(old)
+    for k in old:
+        np.testing.assert_array_equal(new[k], old[k], err_msg=k)
+    shutil.rmtree(copy / "checkpoints")
+    proc = cli(copy, "--record")
+    assert proc.returncode == 2 and "has no checkpoint" in proc.stderr, proc.stderr
 
 
 def test_latents_cli_rejects_a_bad_run_folder(hip_run, tmp_path):

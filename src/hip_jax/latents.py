@@ -2,6 +2,10 @@
 panels of the latent task and state spaces of finished runs (paper, Appendix C.6, Figure 5;
 :mod:`hip_jax.report.latents`). A missing folder or file prints ``error: ...`` and exits with
 code 2.
+
+``--record`` first writes each RUN_DIR's ``latents.npz`` from its newest usable checkpoint, as a
+finished run does at its end (:meth:`hip_jax.training.runner.Run.record_latents`): the panels
+of a run stopped before its budget, as it was at that checkpoint.
 """
 
 from __future__ import annotations
@@ -30,7 +34,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-points", type=int, default=3000,
                         help="t-SNE points per panel at most (a random subset beyond)")
     parser.add_argument("--threads", type=int, default=1, help="OpenMP threads of t-SNE")
+    parser.add_argument("--record", action="store_true",
+                        help="first record RUN_DIR/latents.npz from the newest checkpoint (a run "
+                             "stopped before its end)")
     args = parser.parse_args(argv)
+    if args.record:
+        from hip_jax.training.run_folder import RunFolderError
+        from hip_jax.training.runner import Run
+
+        for run_dir in args.run_dirs:
+            try:
+                print(f"recorded {Run.from_folder(run_dir, progress=False).record_latents()}")
+            except (RunFolderError, ValueError) as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
     try:
         out = figure_from_runs(args.run_dirs, args.out, args.seed, args.perplexity,
                                args.max_points, args.threads)

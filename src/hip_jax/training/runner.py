@@ -384,6 +384,35 @@ class Run:
                 run_folder.write_json(self.run_dir, run_folder.DONE, result)
         return result
 
+    def record_latents(self) -> Path:
+        """``RUN_DIR/latents.npz`` from the newest usable checkpoint, as a finished run records
+        it at its end: for a run stopped before its budget (preempted, or a study cut at its
+        stop time), whose last chunk's state is that checkpoint. Nothing is trained; only that
+        file is written. :class:`RunFolderError` when the folder has no checkpoint."""
+        from hip_jax.report import latents
+
+        ckpt = Checkpointer(self.run_dir / run_folder.CHECKPOINTS,
+                            max_to_keep=self.config.train.keep_checkpoints)
+        try:
+            if ckpt.latest_step() is None:
+                raise RunFolderError(f"run folder {self.run_dir} has no checkpoint to record "
+                                     "the latents from")
+            init = self._jit(lambda i: jax.vmap(self.trainer.init)(keys_of(i)), "init")
+            _, state, _ = self._restore(ckpt, init, seed_ids(self.seeds, self.offset))
+            self._record_latents(state, jax.process_index() == 0)
+        finally:
+            ckpt.close()
+        return self.run_dir / latents.FILE_NAME
+
+    @classmethod
+    def from_folder(cls, run_dir, **kwargs) -> Run:
+        """The run of a run folder as its ``config.json`` records it (config, seeds, offset)."""
+        record = run_folder.read_json(Path(run_dir), run_folder.CONFIG)
+        if record is None:
+            raise RunFolderError(f"run folder {run_dir} has no {run_folder.CONFIG}")
+        return cls(Config.from_dict(record["config"]), record["seeds"], Path(run_dir),
+                   offset=record.get("offset", 0), **kwargs)
+
     def _record_latents(self, state, main: bool) -> None:
         """``RUN_DIR/latents.npz``: :meth:`Trainer.record_latents` of every seed of the final
         state (paper, Appendix "Latent Space Visualizations"), one jitted, seed-vmapped call."""
