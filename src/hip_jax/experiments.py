@@ -24,7 +24,15 @@ from typing import Any
 
 import tomllib
 
-from hip_jax.config import AgentConfig, Config, EnvConfig, TrainConfig, behavior_fields
+from hip_jax.config import (
+    AgentConfig,
+    Config,
+    EnvConfig,
+    TrainConfig,
+    behavior_fields,
+    bundle_fields,
+    model_fields,
+)
 
 AGENTS = {"hip": "inferred", "vanilla": "none", "oracle": "oracle"}
 PRESETS = ("paper", "smoke", "tiny")
@@ -89,8 +97,7 @@ def _entry(name: str, entry: dict, source: str) -> Experiment:
     train = TrainConfig(**{"env_steps": entry.get("env_steps", 1_000_000),
                            **entry.get("train", {})})
     agent_entry = entry.get("agent", {})
-    agent = AgentConfig(**{**behavior_fields(agent_entry.get("behavior", "dreamerv1")),
-                           **agent_entry})
+    agent = AgentConfig(**bundle_fields(agent_entry))
     agents = tuple(entry.get("agents", AGENTS))
     bad = [a for a in agents if a not in AGENTS]
     if bad:
@@ -209,7 +216,8 @@ def _parse(section: str, field: str, text: str, current: Any) -> Any:
 
 def apply_overrides(config: Config, overrides) -> Config:
     """``key=value`` strings (``agent.model_lr=3e-4``, ``period=100``) applied in order
-    (``agent.behavior=NAME`` sets every field of that bundle, so later overrides refine it)."""
+    (``agent.behavior=NAME`` and ``agent.model=NAME`` set every field of that bundle, so later
+    overrides refine it)."""
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"override {item!r} is invalid: allowed key=value "
@@ -218,8 +226,9 @@ def apply_overrides(config: Config, overrides) -> Config:
         section, field = _resolve(key.strip())
         sub = getattr(config, section)
         value = _parse(section, field, text.strip(), getattr(sub, field))
-        # a behaviour bundle sets its fields (AgentConfig.behavior); later overrides win
-        fields = behavior_fields(value) if (section, field) == ("agent", "behavior") else {}
+        # a bundle sets its fields (AgentConfig.behavior, AgentConfig.model); later overrides win
+        bundles = {"behavior": behavior_fields, "model": model_fields}
+        fields = bundles[field](value) if section == "agent" and field in bundles else {}
         sub = dataclasses.replace(sub, **{**fields, field: value})
         config = dataclasses.replace(config, **{section: sub})
     return config

@@ -2,6 +2,7 @@
 
     python -m hip_jax.run --exp hopper_mass_intra --agent hip --seeds 3 --preset paper
     python -m hip_jax.run --exp halfcheetah_target_velocity_inter agent.model_lr=3e-4 period=100
+    python -m hip_jax.run --exp cup_catch --agent vanilla agent.model=dreamerv3 behavior=dreamerv3
     python -m hip_jax.run --list
 
 Overrides are ``key=value`` with ``section.field`` keys (``env.``, ``agent.``, ``train.``) or a bare

@@ -1,5 +1,6 @@
 """Frozen, validated configuration (``agent``: AgentConfig; ``run``: EnvConfig, TrainConfig,
-Config; ``fields``: the shared checks). Where the defaults come from: ``agent``'s docstring.
+Config; ``bundles``: the named bundles of agent fields, BEHAVIORS and MODELS; ``fields``: the
+shared checks). Where the defaults come from: ``agent``'s docstring.
 
 A config is a hashable frozen dataclass, so it can be closed over by jitted functions. Bad values
 raise ``ValueError`` on construction, before anything compiles::
@@ -9,17 +10,27 @@ raise ``ValueError`` on construction, before anything compiles::
 """
 
 from hip_jax.config.agent import (
+    ACTIVATIONS,
     ACTOR_DISTS,
     ACTOR_GRADS,
-    BEHAVIORS,
     COMPUTE_DTYPES,
     CONTEXT_PADDINGS,
+    KL_LOSSES,
+    LATENTS,
+    NORMS,
     PRESETS,
     RETURN_NORMS,
+    SCALAR_DISTS,
     TARGET_UPDATES,
     TASK_SOURCES,
     AgentConfig,
+)
+from hip_jax.config.bundles import (
+    BEHAVIORS,
+    MODELS,
     behavior_fields,
+    bundle_fields,
+    model_fields,
 )
 from hip_jax.config.fields import INT_MAX
 from hip_jax.config.run import (
@@ -31,7 +42,8 @@ from hip_jax.config.run import (
     TrainConfig,
 )
 
-__all__ = ["ACTOR_DISTS", "ACTOR_GRADS", "BEHAVIORS", "COMPUTE_DTYPES", "CONTEXT_PADDINGS",
-           "DEFAULT_PERIOD", "EVAL_TASKS", "INT_MAX", "PRESETS", "RETURN_NORMS", "SCHEDULES",
+__all__ = ["ACTIVATIONS", "ACTOR_DISTS", "ACTOR_GRADS", "BEHAVIORS", "COMPUTE_DTYPES",
+           "CONTEXT_PADDINGS", "DEFAULT_PERIOD", "EVAL_TASKS", "INT_MAX", "KL_LOSSES", "LATENTS",
+           "MODELS", "NORMS", "PRESETS", "RETURN_NORMS", "SCALAR_DISTS", "SCHEDULES",
            "TARGET_UPDATES", "TASK_SOURCES", "AgentConfig", "Config", "EnvConfig", "TrainConfig",
-           "behavior_fields"]
+           "behavior_fields", "bundle_fields", "model_fields"]

@@ -1,4 +1,5 @@
-"""The agent's hyperparameters: :class:`AgentConfig`, its presets and behaviour bundles.
+"""The agent's hyperparameters: :class:`AgentConfig` and its presets (the named bundles of its
+fields, ``BEHAVIORS`` and ``MODELS``: :mod:`hip_jax.config.bundles`).
 
 Defaults follow the paper (Appendix B.3: set encoder 240 units, latent task of 20 dimensions,
 context of N = 20 transitions, KL balancing, target critic) and Dreamer v1 for everything the
@@ -10,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from hip_jax.config.bundles import BEHAVIORS, MODELS, behavior_fields, bundle_fields, model_fields
 from hip_jax.config.fields import is_real, set_int
 
 TASK_SOURCES = ("inferred", "none", "oracle")
@@ -19,6 +21,16 @@ COMPUTE_DTYPES = ("float32", "bfloat16")
 ACTOR_DISTS = ("tanh_normal", "trunc_normal", "bounded_normal")  # hip_jax.model.action_dist
 ACTOR_GRADS = ("dynamics", "reinforce", "both")
 RETURN_NORMS = ("none", "percentile")
+LATENTS = ("gaussian", "categorical")  # hip_jax.model.categorical
+NORMS = ("none", "layer", "rms")  # hip_jax.model.networks
+ACTIVATIONS = ("elu", "silu")
+SCALAR_DISTS = ("normal", "symexp_twohot")  # hip_jax.model.heads
+KL_LOSSES = ("balanced", "split")  # hip_jax.model.kl
+
+__all__ = ["ACTIVATIONS", "ACTOR_DISTS", "ACTOR_GRADS", "BEHAVIORS", "COMPUTE_DTYPES",
+           "CONTEXT_PADDINGS", "KL_LOSSES", "LATENTS", "MODELS", "NORMS", "PRESETS",
+           "RETURN_NORMS", "SCALAR_DISTS", "TARGET_UPDATES", "TASK_SOURCES", "AgentConfig",
+           "behavior_fields", "model_fields"]
 
 
 def _fail(name: str, value: Any, allowed: str) -> None:
@@ -77,6 +89,44 @@ class AgentConfig:
         ``retnorm: {impl: perc, rate: 0.01, limit: 1.0, perclo: 5, perchi: 95}``).
       reward_action: the reward head reads the action that led to the state too,
         p(r_t | s_t, a_{t-1}, l), so that an action cost is a direct input (not in any Dreamer).
+
+    World-model and critic options of DreamerV3 (Hafner et al. 2023; every default is Dreamer
+    v1's; the repository danijar/dreamerv3 at HEAD e3f0224, "ec526b9" its first release, the
+    paper's; :mod:`hip_jax.model.heads`, :mod:`hip_jax.model.categorical`,
+    :mod:`hip_jax.model.kl` cite the code they follow). HiP's task input ``l`` enters every
+    network as before, whatever they are:
+      model: the named bundle of these options the config started from (``MODELS``, set as
+        ``behavior`` sets ``BEHAVIORS``); ``"dreamerv1"`` is every option off, ``"dreamerv3"``
+        all of them on with DreamerV3's values; sizes stay the preset's.
+      symlog_obs: the encoder reads ``symlog(o)`` and the decoder regresses ``symlog(o)`` by a
+        squared error summed over the dimensions (``rssm.py`` ``Encoder`` ``symlog: True``,
+        ``Decoder`` ``symlog_mse``); off: Dreamer v1's unit-variance Gaussian of ``o``.
+      reward_dist, value_dist: ``"normal"`` (Dreamer v1: a unit-variance Gaussian, for the
+        critic the 0.5 squared error) or ``"symexp_twohot"``: two-hot regression over
+        ``twohot_bins`` (odd, DreamerV3 ``configs.yaml`` ``rewhead``/``value`` ``bins: 255``)
+        symexp-spaced bins (``embodied/jax/heads.py`` ``Head.symexp_twohot``).
+      head_zero_init: the output layers of the reward head and the critic start at zero
+        (``configs.yaml`` ``rewhead``/``value`` ``outscale: 0.0``): they predict 0 at first.
+      latent: ``"gaussian"`` (Dreamer v1: ``stoch_size`` Gaussians) or ``"categorical"``:
+        ``stoch_size`` categoricals of ``latent_classes`` classes, straight-through one-hot
+        samples, mixed with ``unimix`` uniform (``configs.yaml`` ``rssm: stoch 32, classes 64,
+        unimix 0.01``; ec526b9 ``classes: 32``); the heads read ``stoch_size *
+        latent_classes + deter_size`` features.
+      norm, activation: every hidden dense layer (encoder, decoder, heads, actor, critic, the
+        set encoder, the RSSM cell's layers, the GRU's input layer among them) is followed by
+        ``norm`` (``"none"``, ``"layer"`` or ``"rms"``, eps 1e-4: ``nets.py`` ``Norm``) and
+        ``activation`` (``"elu"``, Dreamer v1, or ``"silu"``): ``configs.yaml`` ``act: silu,
+        norm: rms``; ec526b9 ``act: silu, norm: layer``. The GRU cell itself is unchanged.
+      kl_loss: ``"balanced"`` (the paper: ``kl_balance``, free nats on the batch means) or
+        ``"split"``: ``kl_dyn_scale * max(free_nats, KL(sg(q) || p)) + kl_rep_scale *
+        max(free_nats, KL(q || sg(p)))`` clipped on every step (``rssm.py`` ``RSSM.loss``;
+        ec526b9 ``loss_scales: dyn 0.5, rep 0.1``, ``free: 1.0``; HEAD ``dyn: 1.0``); both
+        are scaled by ``kl_scale``.
+      value_slowreg: weight of the critic's regulariser towards the target critic (an EMA of
+        the critic with ``target_update="soft"``): ``-log p_v(sg(v'(s, l)))`` added to the
+        value loss with the same weights (``agent.py`` ``imag_loss``: ``value.loss(sg(
+        slowvalue.pred()))`` times ``slowreg: 1.0``; ``configs.yaml`` ``slowvalue: {rate:
+        0.02, every: 1}``). DreamerV3's replay value loss (``repval``) is not built.
 
     Termination (Dreamer v1's ``pcont`` option, off by default as in Dreamer v1 and the paper):
     ``pcont=True`` adds a continuation head p(gamma_t | s_t, l) (a Bernoulli of ``pcont_layers``
@@ -151,6 +201,22 @@ class AgentConfig:
     return_norm: str = "none"
     return_norm_decay: float = 0.99
     reward_action: bool = False
+    # World-model and critic options (defaults: Dreamer v1; MODELS["dreamerv3"]: DreamerV3).
+    model: str = "dreamerv1"
+    symlog_obs: bool = False
+    reward_dist: str = "normal"
+    value_dist: str = "normal"
+    twohot_bins: int = 255
+    head_zero_init: bool = False
+    latent: str = "gaussian"
+    latent_classes: int = 32
+    unimix: float = 0.01
+    norm: str = "none"
+    activation: str = "elu"
+    kl_loss: str = "balanced"
+    kl_dyn_scale: float = 0.5
+    kl_rep_scale: float = 0.1
+    value_slowreg: float = 0.0
     # Termination (Dreamer v1 ``pcont``).
     pcont: bool = False
     pcont_scale: float = 10.0
@@ -172,7 +238,10 @@ class AgentConfig:
         if self.compute_dtype not in COMPUTE_DTYPES:
             _fail("compute_dtype", self.compute_dtype, f"one of {COMPUTE_DTYPES}")
         for name, allowed in (("behavior", tuple(BEHAVIORS)), ("actor_dist", ACTOR_DISTS),
-                              ("actor_grad", ACTOR_GRADS), ("return_norm", RETURN_NORMS)):
+                              ("actor_grad", ACTOR_GRADS), ("return_norm", RETURN_NORMS),
+                              ("model", tuple(MODELS)), ("latent", LATENTS), ("norm", NORMS),
+                              ("activation", ACTIVATIONS), ("reward_dist", SCALAR_DISTS),
+                              ("value_dist", SCALAR_DISTS), ("kl_loss", KL_LOSSES)):
             if getattr(self, name) not in allowed:
                 _fail(name, getattr(self, name), f"one of {allowed}")
         positive_ints = (
@@ -182,12 +251,16 @@ class AgentConfig:
         )
         for name in positive_ints:
             set_int(self, name, 1)
-        for name in ("pcont", "reward_action"):
+        for name in ("pcont", "reward_action", "symlog_obs", "head_zero_init"):
             if not isinstance(getattr(self, name), bool):
                 _fail(name, getattr(self, name), "true or false")
         for name in ("encoder_layers", "decoder_layers", "reward_layers", "value_layers",
                      "actor_layers", "pcont_layers"):
             set_int(self, name, 0)
+        set_int(self, "latent_classes", 2)
+        set_int(self, "twohot_bins", 3, "an odd integer >= 3")
+        if self.twohot_bins % 2 == 0:
+            _fail("twohot_bins", self.twohot_bins, "an odd integer >= 3")
         positive = (
             "task_prior_var", "task_min_var", "min_std", "actor_init_std", "actor_mean_scale",
             "actor_min_std", "model_lr", "actor_lr", "value_lr", "grad_clip", "adam_eps",
@@ -197,7 +270,8 @@ class AgentConfig:
             if not is_real(value) or not value > 0:
                 _fail(name, value, "a finite number > 0")
         non_negative = ("free_nats", "kl_scale", "reward_loss_scale", "expl_noise",
-                        "pcont_scale", "actor_entropy")
+                        "pcont_scale", "actor_entropy", "kl_dyn_scale", "kl_rep_scale",
+                        "value_slowreg")
         for name in non_negative:
             value = getattr(self, name)
             if not is_real(value) or not value >= 0:
@@ -208,8 +282,10 @@ class AgentConfig:
             value = getattr(self, name)
             if not is_real(value) or not 0 < value <= 1:
                 _fail(name, value, "a number in (0, 1]")
-        if not is_real(self.return_norm_decay) or not 0 <= self.return_norm_decay < 1:
-            _fail("return_norm_decay", self.return_norm_decay, "a number in [0, 1)")
+        for name in ("return_norm_decay", "unimix"):
+            value = getattr(self, name)
+            if not is_real(value) or not 0 <= value < 1:
+                _fail(name, value, "a number in [0, 1)")
         for name in ("kl_balance", "lambda_", "actor_grad_mix"):
             value = getattr(self, name)
             if not is_real(value) or not 0 <= value <= 1:
@@ -228,40 +304,12 @@ class AgentConfig:
         bad = sorted(set(overrides) - fields)
         if bad:
             raise ValueError(f"unknown AgentConfig field(s) {bad}: allowed {sorted(fields)}")
-        bundle = behavior_fields(overrides.get("behavior", PRESETS[name].get("behavior",
-                                                                            "dreamerv1")))
+        bundles = {k: overrides.get(k, PRESETS[name].get(k, "dreamerv1"))
+                   for k in ("behavior", "model")}
+        bundle = bundle_fields(bundles)
         return AgentConfig(**{**PRESETS[name], **bundle, **overrides})
 
 
-def behavior_fields(name: Any) -> dict[str, Any]:
-    """The fields that the behaviour bundle ``name`` sets (``BEHAVIORS``), its name included."""
-    if not isinstance(name, str) or name not in BEHAVIORS:
-        _fail("behavior", name, f"one of {tuple(BEHAVIORS)}")
-    return {**BEHAVIORS[name], "behavior": name}
-
-
-# Named bundles of the behaviour-learning options (``AgentConfig.behavior``). "dreamerv1" is the
-# paper's behaviour (every option at its default).
-BEHAVIORS: dict[str, dict[str, Any]] = {
-    "dreamerv1": dict(actor_dist="tanh_normal", actor_entropy=0.0, actor_grad="dynamics",
-                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
-    # DreamerV2's continuous-control actor (configs.yaml: actor dist auto -> trunc_normal,
-    # actor_grad auto -> dynamics, dmc_proprio actor_ent 1e-4)
-    "dreamerv2": dict(actor_dist="trunc_normal", actor_entropy=1e-4, actor_grad="dynamics",
-                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
-    # DreamerV3's actor (configs.yaml: policy_dist_cont bounded_normal, imag_loss actent 3e-4,
-    # retnorm perc 5/95 rate 0.01, ac_grads False: REINFORCE)
-    "dreamerv3": dict(actor_dist="bounded_normal", actor_entropy=3e-4, actor_grad="reinforce",
-                      actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
-    # Not a published Dreamer: DreamerV3's actor objective on Dreamer v1's tanh-Normal, a
-    # deviation from the paper adopted by measurement (issue 18, results/behaviour-search/,
-    # stage 4): the only variant that takes the Oracle out of the saturated-pose trap on the
-    # target-velocity pair entry (smoke preset, 3 seeds, 200k env steps: target 0 -80 with
-    # mean |a| 0.35, target 2 -340, standing still -1 and -1,000; Dreamer v1 -257 with |a| 0.88
-    # and -889). Slower than Dreamer v1 on HalfCheetah forwards at 40k, so no preset uses it.
-    "dreamerv3_tanh": dict(actor_dist="tanh_normal", actor_entropy=3e-4, actor_grad="reinforce",
-                           actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
-}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},

@@ -8,6 +8,7 @@ import dataclasses
 import math
 
 from hip_jax.config.agent import AgentConfig
+from hip_jax.config.bundles import MODELS
 from hip_jax.config.fields import set_int
 
 # When the perturbation values change (Appendix C; hip_jax.envs.perturbations uses these too):
@@ -15,6 +16,11 @@ from hip_jax.config.fields import set_int
 SCHEDULES = ("none", "inter", "intra")
 DEFAULT_PERIOD = 200
 EVAL_TASKS = ("fixed", "random")
+
+# the AgentConfig fields of the world-model and critic options (issue 30), written to
+# config.json only where they are not at their defaults (Config.to_dict)
+MODEL_OPTIONS = ("model",) + tuple(k for k in MODELS["dreamerv1"]
+                                   if k not in ("free_nats", "target_update", "target_tau"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -195,7 +201,17 @@ class Config:
     name: str = "custom"
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The config as plain data (``config.json``). The agent's world-model and critic
+        options (``MODELS``' fields added with them, and ``model``) are listed only where they
+        differ from their defaults, so that a run without them writes the ``config.json`` it
+        wrote before they existed, and run folders of that time resume; :meth:`from_dict`
+        fills the defaults back in."""
+        d = dataclasses.asdict(self)
+        default = AgentConfig()
+        for name in MODEL_OPTIONS:
+            if d["agent"][name] == getattr(default, name):
+                del d["agent"][name]
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> Config:

@@ -33,7 +33,7 @@ from hip_jax.checks import check_int
 from hip_jax.config import AgentConfig
 from hip_jax.model import behavior
 from hip_jax.model.networks import make_optimizer
-from hip_jax.model.rssm import WorldModel
+from hip_jax.model.rssm import WorldModel, feature_size
 from hip_jax.model.task_inference import sample_task
 
 if TYPE_CHECKING:  # the model reads replay's batches; replay knows nothing of the model
@@ -120,7 +120,7 @@ class Agent:
         context = ctx.empty(1, c.context_size, self.obs_size, self.action_size, mask=1.0)
         wm_params = self.model.init(wm_key, obs, action, task, context,
                                     method=WorldModel.init_all)
-        feat = jnp.zeros((1, c.stoch_size + c.deter_size))
+        feat = jnp.zeros((1, feature_size(c)))
         actor_params = self.actor.init(actor_key, feat, task)
         critic_params = self.critic.init(critic_key, feat, task)
         return AgentState(

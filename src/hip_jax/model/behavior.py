@@ -13,7 +13,8 @@ losses, are float32); ``cfg.unroll`` unrolls the imagination and lambda-return s
 
 This module holds the actor and critic networks, the lambda-returns, the target critic and the
 return normalisation of DreamerV3 (``AgentConfig.return_norm``); the actor and value losses
-built from them are in :mod:`hip_jax.model.losses`.
+built from them (and DreamerV3's regulariser of the critic towards the target critic,
+``value_slowreg``) are in :mod:`hip_jax.model.losses`.
 """
 
 from __future__ import annotations
@@ -48,11 +49,14 @@ def lambda_returns(reward: jax.Array, value: jax.Array, discount: jax.Array,
 def make_actor(cfg: AgentConfig, action_size: int) -> Actor:
     return Actor(action_size, cfg.actor_layers, cfg.units, cfg.actor_init_std,
                  cfg.actor_mean_scale, cfg.actor_min_std, compute_dtype(cfg.compute_dtype),
-                 cfg.actor_dist)
+                 cfg.actor_dist, cfg.norm, cfg.activation)
 
 
 def make_critic(cfg: AgentConfig) -> ScalarHead:
-    return ScalarHead(cfg.value_layers, cfg.units, compute_dtype(cfg.compute_dtype))
+    """v(s, l): a unit-variance Gaussian (Dreamer v1) or DreamerV3's symexp two-hot
+    (``value_dist``), its output layer zero at first with ``head_zero_init``."""
+    return ScalarHead(cfg.value_layers, cfg.units, compute_dtype(cfg.compute_dtype), cfg.norm,
+                      cfg.activation, cfg.value_dist, cfg.twohot_bins, cfg.head_zero_init)
 
 
 def update_target(target, online, count: jax.Array, cfg: AgentConfig):

@@ -6,7 +6,9 @@
   the set encoder of HiP-Dreamer is trained through it;
 - :func:`actor_loss`: ``-mean(cumulative discount * V_lambda)`` of rollouts imagined from the
   posterior states with ``l`` fixed (analytic gradients through the frozen world model);
-- :func:`value_loss`: the critic's 0.5 squared error to the same lambda-returns, same weights;
+- :func:`value_loss`: the critic's 0.5 squared error to the same lambda-returns, same weights
+  (DreamerV3's options: the two-hot cross-entropy, ``value_dist``, and the regulariser towards
+  the target critic's prediction, ``value_slowreg``);
 - :func:`evaluate_model`: held-out prediction errors of the world model (no gradient).
 """
 
@@ -18,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from hip_jax.config import AgentConfig
-from hip_jax.model import action_dist, behavior
+from hip_jax.model import action_dist, behavior, heads
 from hip_jax.model.behavior import lambda_returns
 from hip_jax.model.networks import Actor, ScalarHead
 from hip_jax.model.rssm import Imagined, RSSMState, WorldModel, features, imagine, model_loss
@@ -249,7 +251,27 @@ def _outward(g, a, w):
     return jnp.sum(g * a * w) / jnp.maximum(jnp.sum(jnp.abs(g) * jnp.abs(a) * w), 1e-30)
 
 
-def value_loss(critic_params, aux: ActorAux, *, critic: ScalarHead) -> jax.Array:
-    """``mean(cumulative discount * 0.5 * (v(s, l) - sg(V_lambda))^2)``."""
-    value = critic.apply(critic_params, aux.feat, aux.task)
-    return jnp.mean(aux.weight * 0.5 * (value - sg(aux.returns)) ** 2)
+def value_loss(critic_params, aux: ActorAux, *, critic: ScalarHead,
+               cfg: AgentConfig | None = None, target_params=None) -> jax.Array:
+    """``mean(cumulative discount * 0.5 * (v(s, l) - sg(V_lambda))^2)``.
+
+    For a two-hot critic (``critic.dist``, ``AgentConfig.value_dist="symexp_twohot"``) the
+    two-hot cross-entropy replaces the squared error, and with ``cfg.value_slowreg > 0`` the
+    same weights carry ``value_slowreg`` times the loss of the target critic's prediction
+    ``sg(v'(s, l))`` (``target_params``, the EMA of the critic), DreamerV3's ``imag_loss``:
+    ``weight * (value.loss(sg(ret)) + slowreg * value.loss(sg(slowvalue.pred())))``
+    (``dreamerv3/agent.py``).
+    """
+    slowreg = 0.0 if cfg is None else cfg.value_slowreg
+    if critic.dist == "normal" and slowreg == 0:
+        value = critic.apply(critic_params, aux.feat, aux.task)
+        return jnp.mean(aux.weight * 0.5 * (value - sg(aux.returns)) ** 2)
+    out = critic.apply(critic_params, aux.feat, aux.task, method=ScalarHead.raw)
+    nll = heads.scalar_nll(critic.dist, out, sg(aux.returns))
+    if slowreg > 0:
+        if target_params is None:
+            raise ValueError("value_loss: target_params=None is invalid with value_slowreg > "
+                             "0: allowed the target critic's parameters")
+        slow = critic.apply(sg(target_params), aux.feat, aux.task)
+        nll = nll + slowreg * heads.scalar_nll(critic.dist, out, sg(slow))
+    return jnp.mean(aux.weight * nll)

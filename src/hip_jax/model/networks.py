@@ -4,7 +4,11 @@ and an orthogonal initialiser without LAPACK (for the GRU).
 Neither ``distrax`` nor TensorFlow Probability is a dependency: the diagonal-Gaussian formulas
 used by the HiP-RSSM are written out here, the actor's distributions in
 :mod:`hip_jax.model.action_dist` (both tested against closed forms). All networks are MLPs
-with ELU activations, as Dreamer v1 uses for proprioceptive inputs.
+with ELU activations, as Dreamer v1 uses for proprioceptive inputs; with DreamerV3's options
+(``AgentConfig.norm``, ``activation``) every hidden dense layer is followed by a LayerNorm or
+RMSNorm (eps 1e-4, DreamerV3 ``embodied/jax/nets.py`` ``Norm``) and SiLU (``nets.MLP``:
+``Linear``, ``Norm``, ``act``), and the scalar heads may regress by two-hot
+(:mod:`hip_jax.model.heads`) from a zero-initialised output layer (``outscale: 0.0``).
 
 Mixed precision (``AgentConfig.compute_dtype="bfloat16"``) follows DreamerV3's recipe (Hafner
 et al. 2023, "Mastering Diverse Domains through World Models"; its code's ``compute_dtype:
@@ -26,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from hip_jax.model import action_dist
+from hip_jax.model import action_dist, heads
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -44,6 +48,30 @@ def dense(features: int, dtype=None, **kwargs) -> nn.Dense:
     if dtype is None:
         return nn.Dense(features, **kwargs)
     return nn.Dense(features, dtype=dtype, param_dtype=jnp.float32, **kwargs)
+
+
+NORM_EPS = 1e-4  # DreamerV3 embodied/jax/nets.py Norm.eps
+ACTIVATION_FNS = {"elu": nn.elu, "silu": nn.silu}
+
+
+def norm_layer(norm: str, dtype=None, name: str | None = None) -> nn.Module:
+    """A LayerNorm (``"layer"``) or RMSNorm (``"rms"``) with learned scale (and shift), its
+    statistics in float32 (DreamerV3 ``nets.Norm``, eps 1e-4)."""
+    layer = {"layer": nn.LayerNorm, "rms": nn.RMSNorm}[norm]
+    if dtype is None:
+        return layer(epsilon=NORM_EPS, name=name)
+    return layer(epsilon=NORM_EPS, dtype=dtype, param_dtype=jnp.float32, name=name)
+
+
+def hidden(x: jax.Array, units: int, dtype=None, norm: str = "none", act: str = "elu",
+           name: str | None = None) -> jax.Array:
+    """One hidden layer: dense, ``norm`` (none: skipped), ``act`` (Dreamer v1: ``elu(dense(x))``).
+    Call it inside a compact method: its layers become submodules of the caller; ``name``
+    names the dense layer (and ``name + "_norm"`` its norm), ``None`` leaves it to flax."""
+    x = dense(units, dtype, name=name)(x)
+    if norm != "none":
+        x = norm_layer(norm, dtype, None if name is None else name + "_norm")(x)
+    return ACTIVATION_FNS[act](x)
 
 
 def to_float32(x: jax.Array, dtype=None) -> jax.Array:
@@ -64,7 +92,9 @@ def concat_task(x: jax.Array, task: jax.Array | None) -> jax.Array:
 
 
 class MLP(nn.Module):
-    """``layers`` Dense+ELU layers of ``units``, then a linear layer of ``out`` (if given).
+    """``layers`` hidden layers of ``units`` (:func:`hidden`: Dense + ELU by default; Dense +
+    ``norm`` + ``act``), then a linear layer of ``out`` (if given; its kernel starts at zero
+    with ``out_zero``, DreamerV3's ``outscale: 0.0``).
 
     ``dtype``: the compute dtype of the layers (``None``: float32). The ``out`` layer's result
     is cast back to float32 (it feeds a distribution or a loss); without ``out`` the features
@@ -75,13 +105,17 @@ class MLP(nn.Module):
     units: int
     out: int | None = None
     dtype: Any = None
+    norm: str = "none"
+    act: str = "elu"
+    out_zero: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for _ in range(self.layers):
-            x = nn.elu(dense(self.units, self.dtype)(x))
+            x = hidden(x, self.units, self.dtype, self.norm, self.act)
         if self.out is not None:
-            x = to_float32(dense(self.out, self.dtype)(x), self.dtype)
+            init = dict(kernel_init=nn.initializers.zeros) if self.out_zero else {}
+            x = to_float32(dense(self.out, self.dtype, **init)(x), self.dtype)
         return x
 
 
@@ -103,10 +137,12 @@ class Actor(nn.Module):
     min_std: float = 1e-4
     dtype: Any = None  # compute dtype of the MLP; mean and std are float32
     dist: str = "tanh_normal"
+    norm: str = "none"
+    act: str = "elu"
 
     @nn.compact
     def __call__(self, feat: jax.Array, task: jax.Array | None) -> tuple[jax.Array, jax.Array]:
-        x = MLP(self.layers, self.units, 2 * self.action_size, self.dtype)(
+        x = MLP(self.layers, self.units, 2 * self.action_size, self.dtype, self.norm, self.act)(
             concat_task(feat, task))
         mean, raw_std = jnp.split(x, 2, -1)
         return action_dist.parameters(self.dist, mean, raw_std, self.init_std,
@@ -114,15 +150,32 @@ class Actor(nn.Module):
 
 
 class ScalarHead(nn.Module):
-    """An MLP with one linear output, squeezed: reward model q(r | s, l) or critic v(s, l)."""
+    """A scalar prediction from an MLP: reward model q(r | s, l), critic v(s, l), continuation.
+
+    ``dist`` (:mod:`hip_jax.model.heads`): ``"normal"`` (one linear output, squeezed: Dreamer
+    v1) or ``"symexp_twohot"`` (``bins`` logits, decoded to their expected value). ``__call__``
+    gives the prediction, :meth:`raw` the output layer (what the loss reads); ``zero_init``
+    starts the output layer at zero.
+    """
 
     layers: int
     units: int
     dtype: Any = None  # compute dtype of the MLP; the output is float32
+    norm: str = "none"
+    act: str = "elu"
+    dist: str = "normal"
+    bins: int = 255
+    zero_init: bool = False
 
     @nn.compact
+    def raw(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
+        """The output layer ``[..., 1]`` (``"normal"``) or ``[..., bins]`` (two-hot logits)."""
+        out = heads.scalar_outputs(self.dist, self.bins)
+        return MLP(self.layers, self.units, out, self.dtype, self.norm, self.act,
+                   self.zero_init)(concat_task(feat, task))
+
     def __call__(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
-        return MLP(self.layers, self.units, 1, self.dtype)(concat_task(feat, task))[..., 0]
+        return heads.scalar_mean(self.dist, self.raw(feat, task))
 
 
 # ----------------------------------------------------------------------------------------------

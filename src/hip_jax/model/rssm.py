@@ -14,6 +14,13 @@ Appendix A).
 Observation encoder and decoder are ELU MLPs (proprioceptive inputs). Stochastic std is
 ``softplus(x) + min_std``.
 
+DreamerV3's options (``AgentConfig``; every default is Dreamer v1's): ``latent="categorical"``
+makes z_t ``stoch_size`` one-hot categoricals (:mod:`hip_jax.model.categorical`, the state a
+:class:`~hip_jax.model.categorical.CategoricalState`); ``norm`` / ``activation`` change every
+hidden layer, the GRU's input layer (``img_in``) included; ``symlog_obs`` and the two-hot
+reward head change the reconstruction terms; ``kl_loss="split"`` the KL
+(:mod:`hip_jax.model.kl`). The task input ``l`` enters the same networks either way.
+
 Precision and fusion (``AgentConfig.compute_dtype``, ``unroll``): with ``"bfloat16"`` every
 dense layer of the cell, the GRU, encoder, decoder and heads computes in bfloat16 with float32
 parameters (:mod:`hip_jax.model.networks`); the distribution layers' outputs are cast to float32
@@ -27,6 +34,7 @@ zero state. Arrays are batch-major ``[B, L, ...]`` at the boundary, time-major i
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -37,7 +45,11 @@ from flax import struct
 
 from hip_jax.config import AgentConfig
 from hip_jax.context import Context
+from hip_jax.model import categorical, heads
+from hip_jax.model.categorical import CategoricalState
+from hip_jax.model.kl import balanced_kl, masked_mean, split_kl
 from hip_jax.model.networks import (
+    ACTIVATION_FNS,
     MLP,
     Gaussian,
     ScalarHead,
@@ -46,6 +58,7 @@ from hip_jax.model.networks import (
     dense,
     gaussian_kl,
     gaussian_sample,
+    norm_layer,
     orthogonal,
     to_float32,
     unit_gaussian_log_prob,
@@ -67,15 +80,33 @@ class RSSMState:
         return Gaussian(self.mean, self.std)
 
 
-def features(state: RSSMState) -> jax.Array:
+def features(state: RSSMState | CategoricalState) -> jax.Array:
     """The model state as the heads see it: ``concat(z_t, h_t)``."""
     return jnp.concatenate([state.stoch, state.deter], -1)
 
 
-def zero_state(batch_shape: tuple[int, ...], cfg: AgentConfig) -> RSSMState:
+def feature_size(cfg: AgentConfig) -> int:
+    """Width of :func:`features`: ``stoch_size`` (times ``latent_classes`` for categorical
+    latents) plus ``deter_size``."""
+    classes = cfg.latent_classes if cfg.latent == "categorical" else 1
+    return cfg.stoch_size * classes + cfg.deter_size
+
+
+def zero_state(batch_shape: tuple[int, ...], cfg: AgentConfig) -> RSSMState | CategoricalState:
     """The initial state of a sequence (all zeros, std zero too as in Dreamer v1)."""
+    if cfg.latent == "categorical":
+        return categorical.zero_state(batch_shape, cfg.stoch_size, cfg.latent_classes,
+                                      cfg.deter_size)
     z = jnp.zeros(batch_shape + (cfg.stoch_size,), jnp.float32)
     return RSSMState(z, z, z, jnp.zeros(batch_shape + (cfg.deter_size,), jnp.float32))
+
+
+def latent_kl(cfg: AgentConfig) -> Callable[..., jax.Array]:
+    """``KL(p || q)`` of two states' ``dist`` (:func:`hip_jax.model.networks.gaussian_kl`, or
+    :func:`hip_jax.model.categorical.categorical_kl` of their logits)."""
+    if cfg.latent == "categorical":
+        return functools.partial(categorical.categorical_kl, classes=cfg.latent_classes)
+    return gaussian_kl
 
 
 def _gaussian(x: jax.Array, min_std: float) -> Gaussian:
@@ -102,11 +133,13 @@ class WorldModel(nn.Module):
     def setup(self):
         c = self.cfg
         dt = self.dtype
-        self.encoder = MLP(c.encoder_layers, c.encoder_units, dtype=dt)
-        self.decoder = MLP(c.decoder_layers, c.decoder_units, self.obs_size, dt)
-        self.reward_head = ScalarHead(c.reward_layers, c.units, dt)
+        na = dict(norm=c.norm, act=c.activation)
+        self.encoder = MLP(c.encoder_layers, c.encoder_units, dtype=dt, **na)
+        self.decoder = MLP(c.decoder_layers, c.decoder_units, self.obs_size, dt, **na)
+        self.reward_head = ScalarHead(c.reward_layers, c.units, dt, dist=c.reward_dist,
+                                      bins=c.twohot_bins, zero_init=c.head_zero_init, **na)
         if c.pcont:
-            self.pcont_head = ScalarHead(c.pcont_layers, c.units, dt)
+            self.pcont_head = ScalarHead(c.pcont_layers, c.units, dt, **na)
         self.img_in = dense(c.hidden_size, dt)
         if dt is None:
             self.gru = nn.GRUCell(c.deter_size, recurrent_kernel_init=orthogonal())
@@ -114,27 +147,49 @@ class WorldModel(nn.Module):
             self.gru = nn.GRUCell(c.deter_size, recurrent_kernel_init=orthogonal(), dtype=dt,
                                   param_dtype=jnp.float32)
         self.img_out = dense(c.hidden_size, dt)
-        self.img_dist = dense(2 * c.stoch_size, dt)
+        width = c.stoch_size * c.latent_classes if c.latent == "categorical" else 2 * c.stoch_size
+        self.img_dist = dense(width, dt)
         self.obs_out = dense(c.hidden_size, dt)
-        self.obs_dist = dense(2 * c.stoch_size, dt)
+        self.obs_dist = dense(width, dt)
+        if c.norm != "none":  # DreamerV3: Linear, Norm, act in every layer of the cell
+            self.img_in_norm, self.img_out_norm, self.obs_out_norm = (
+                norm_layer(c.norm, dt) for _ in range(3))
         if c.task_source == "inferred":
             self.task_inference = TaskInference(
                 c.latent_task_size, c.set_encoder_units, c.task_min_var, c.context_padding,
-                c.task_forgetting, c.task_prior_mean, c.task_prior_var, dt)
+                c.task_forgetting, c.task_prior_mean, c.task_prior_var, dt, c.norm,
+                c.activation)
+
+    def _act(self, x: jax.Array, norm: str) -> jax.Array:
+        """``elu(x)`` (Dreamer v1), or ``activation(norm(x))`` with the cell's norm layer."""
+        if self.cfg.norm != "none":
+            x = getattr(self, norm)(x)
+        return ACTIVATION_FNS[self.cfg.activation](x)
+
+    def _stoch_state(self, raw: jax.Array, deter: jax.Array,
+                     key: jax.Array) -> RSSMState | CategoricalState:
+        """The stochastic state of a distribution layer's output ``raw`` (float32)."""
+        c = self.cfg
+        if c.latent == "categorical":
+            logits = categorical.unimix_logits(raw, c.latent_classes, c.unimix)
+            return CategoricalState(logits, categorical.sample(key, logits, c.latent_classes),
+                                    deter)
+        dist = _gaussian(raw, c.min_std)
+        return RSSMState(dist.mean, dist.std, gaussian_sample(key, dist), deter)
 
     def embed(self, obs: jax.Array) -> jax.Array:
-        return self.encoder(obs)
+        """The encoder's features of ``o`` (of ``symlog(o)`` with ``symlog_obs``)."""
+        return self.encoder(heads.symlog(obs) if self.cfg.symlog_obs else obs)
 
     def img_step(self, prev: RSSMState, prev_action: jax.Array, task: jax.Array | None,
                  key: jax.Array) -> RSSMState:
         """Prior p(s_t | s_{t-1}, a_{t-1}, l): one imagined step."""
         x = jnp.concatenate([prev.stoch, prev_action], -1)
-        x = nn.elu(self.img_in(concat_task(x, task)))
+        x = self._act(self.img_in(concat_task(x, task)), "img_in_norm")
         deter, _ = self.gru(prev.deter, x)
         deter = to_float32(deter, self.dtype)
-        y = nn.elu(self.img_out(concat_task(deter, task)))
-        dist = _gaussian(to_float32(self.img_dist(y), self.dtype), self.cfg.min_std)
-        return RSSMState(dist.mean, dist.std, gaussian_sample(key, dist), deter)
+        y = self._act(self.img_out(concat_task(deter, task)), "img_out_norm")
+        return self._stoch_state(to_float32(self.img_dist(y), self.dtype), deter, key)
 
     def obs_step(self, prev: RSSMState, prev_action: jax.Array, embed: jax.Array,
                  task: jax.Array | None, key: jax.Array) -> tuple[RSSMState, RSSMState]:
@@ -142,25 +197,30 @@ class WorldModel(nn.Module):
         prior_key, post_key = jax.random.split(key)
         prior = self.img_step(prev, prev_action, task, prior_key)
         x = jnp.concatenate([prior.deter, embed], -1)
-        y = nn.elu(self.obs_out(concat_task(x, task)))
-        dist = _gaussian(to_float32(self.obs_dist(y), self.dtype), self.cfg.min_std)
-        post = RSSMState(dist.mean, dist.std, gaussian_sample(post_key, dist), prior.deter)
+        y = self._act(self.obs_out(concat_task(x, task)), "obs_out_norm")
+        post = self._stoch_state(to_float32(self.obs_dist(y), self.dtype), prior.deter, post_key)
         return post, prior
 
     def decode(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
-        """Mean of p(o_t | s_t, l) (unit variance)."""
+        """Mean of p(o_t | s_t, l) (unit variance); of ``symlog(o_t)`` with ``symlog_obs``."""
         return self.decoder(concat_task(feat, task))
 
-    def reward(self, feat: jax.Array, task: jax.Array | None,
-               action: jax.Array | None = None) -> jax.Array:
-        """Mean of p(r_t | s_t, l) (unit variance); with ``reward_action`` p(r_t | s_t, a_{t-1},
-        l), ``action`` being the action that led to ``s_t`` (required then, ignored else)."""
+    def reward_out(self, feat: jax.Array, task: jax.Array | None,
+                   action: jax.Array | None = None) -> jax.Array:
+        """The reward head's output layer (:meth:`ScalarHead.raw`; see :meth:`reward`)."""
         if self.cfg.reward_action:
             if action is None:
                 raise ValueError("WorldModel.reward: action=None is invalid with "
                                  "reward_action=True: allowed the actions that led to feat")
             feat = jnp.concatenate([feat, action.astype(feat.dtype)], -1)
-        return self.reward_head(feat, task)
+        return self.reward_head.raw(feat, task)
+
+    def reward(self, feat: jax.Array, task: jax.Array | None,
+               action: jax.Array | None = None) -> jax.Array:
+        """Mean of p(r_t | s_t, l) (unit variance, or the two-hot's expected value); with
+        ``reward_action`` p(r_t | s_t, a_{t-1}, l), ``action`` being the action that led to
+        ``s_t`` (required then, ignored else)."""
+        return heads.scalar_mean(self.cfg.reward_dist, self.reward_out(feat, task, action))
 
     def pcont_logits(self, feat: jax.Array, task: jax.Array | None) -> jax.Array:
         """Logits of the Bernoulli p(gamma_t | s_t, l); only with ``pcont=True``."""
@@ -253,27 +313,6 @@ def imagine(model: WorldModel, params, start: RSSMState, task: jax.Array | None,
     return Imagined(states, actions, tasks, raw)
 
 
-def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
-    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
-def balanced_kl(post: Gaussian, prior: Gaussian, mask: jax.Array, balance: float,
-                free_nats: float) -> tuple[jax.Array, jax.Array]:
-    """DreamerV2 KL balancing with free nats on each batch-mean term.
-
-    ``balance * max(free, E[KL(sg(q) || p)]) + (1 - balance) * max(free, E[KL(q || sg(p))])``:
-    the prior is pulled towards the posterior with weight ``balance`` (0.8), the posterior
-    towards the prior with ``1 - balance``. Returns ``(loss, E[KL(q || p)])``.
-    """
-    sg = lambda d: jax.tree_util.tree_map(jax.lax.stop_gradient, d)
-    value = masked_mean(gaussian_kl(post, prior), mask)
-    to_prior = masked_mean(gaussian_kl(sg(post), prior), mask)
-    to_post = masked_mean(gaussian_kl(post, sg(prior)), mask)
-    loss = (balance * jnp.maximum(to_prior, free_nats)
-            + (1.0 - balance) * jnp.maximum(to_post, free_nats))
-    return loss, value
-
-
 class ModelLossAux(NamedTuple):
     post: RSSMState
     metrics: dict
@@ -295,6 +334,9 @@ def model_loss(model: WorldModel, params, obs: jax.Array, action: jax.Array,
     valid rows (``mask`` ``[B, L]``). Total: ``obs_nll + reward_loss_scale * reward_nll +
     kl_scale * kl_loss``, plus ``pcont_scale * pcont_nll`` with ``pcont=True`` (``terminal``
     ``[B, L]`` is then required: the target of row t is ``discount * (1 - terminal[t])``).
+    DreamerV3's options: ``symlog_obs`` makes ``obs_nll`` the squared error to ``symlog(o)``
+    summed over the dimensions (``symlog_mse``), ``reward_dist="symexp_twohot"`` the reward
+    term the two-hot cross-entropy, ``kl_loss="split"`` the KL term :func:`split_kl`.
     """
     cfg = model.cfg
     if cfg.pcont and terminal is None:
@@ -303,17 +345,36 @@ def model_loss(model: WorldModel, params, obs: jax.Array, action: jax.Array,
     post, prior = observe(model, params, obs, action, task, key)
     feat = features(post)
     obs_pred = model.apply(params, feat, task, method=WorldModel.decode)
-    reward_pred = model.apply(params, feat, task, action, method=WorldModel.reward)
-    obs_nll = -masked_mean(unit_gaussian_log_prob(obs, obs_pred), mask)
-    reward_nll = -masked_mean(unit_gaussian_log_prob(reward, reward_pred, 0), mask)
-    kl_loss, kl = balanced_kl(post.dist, prior.dist, mask, cfg.kl_balance, cfg.free_nats)
+    if cfg.symlog_obs:
+        err = (obs_pred - jax.lax.stop_gradient(heads.symlog(obs))) ** 2
+        obs_nll = masked_mean(jnp.sum(err, -1), mask)
+    else:
+        obs_nll = -masked_mean(unit_gaussian_log_prob(obs, obs_pred), mask)
+    if cfg.reward_dist == "normal":
+        reward_pred = model.apply(params, feat, task, action, method=WorldModel.reward)
+        reward_nll = -masked_mean(unit_gaussian_log_prob(reward, reward_pred, 0), mask)
+    else:
+        out = model.apply(params, feat, task, action, method=WorldModel.reward_out)
+        reward_pred = heads.scalar_mean(cfg.reward_dist, out)
+        reward_nll = masked_mean(heads.scalar_nll(cfg.reward_dist, out, reward), mask)
+    kl_fn, extra = latent_kl(cfg), {}
+    if cfg.kl_loss == "split":
+        kl_loss, kl, extra = split_kl(post.dist, prior.dist, mask, cfg.kl_dyn_scale,
+                                      cfg.kl_rep_scale, cfg.free_nats, kl_fn)
+    else:
+        kl_loss, kl = balanced_kl(post.dist, prior.dist, mask, cfg.kl_balance, cfg.free_nats,
+                                  kl_fn)
     loss = obs_nll + cfg.reward_loss_scale * reward_nll + cfg.kl_scale * kl_loss
     metrics = dict(
         obs_loss=obs_nll, reward_loss=reward_nll, kl=kl, kl_loss=kl_loss,
-        reward_mse=masked_mean((reward_pred - reward) ** 2, mask),
-        prior_std=masked_mean(jnp.mean(prior.std, -1), mask),
-        post_std=masked_mean(jnp.mean(post.std, -1), mask),
-    )
+        reward_mse=masked_mean((reward_pred - reward) ** 2, mask), **extra)
+    if cfg.latent == "categorical":  # DreamerV3's dyn_ent and rep_ent
+        ent = lambda st: masked_mean(categorical.categorical_entropy(st.logits,
+                                                                     cfg.latent_classes), mask)
+        metrics.update(prior_ent=ent(prior), post_ent=ent(post))
+    else:
+        metrics.update(prior_std=masked_mean(jnp.mean(prior.std, -1), mask),
+                       post_std=masked_mean(jnp.mean(post.std, -1), mask))
     if cfg.pcont:
         logits = model.apply(params, feat, task, method=WorldModel.pcont_logits)
         target = cfg.discount * (1.0 - terminal)

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from hip_jax.context import Context
-from hip_jax.model.networks import dense, to_float32
+from hip_jax.model.networks import dense, hidden, to_float32
 
 
 def bayesian_aggregation(
@@ -88,22 +88,26 @@ class SetEncoder(nn.Module):
     A shared ELU layer of ``units``, then two separate ELU layers of ``units``: one followed by a
     linear projection to the latent observation x_n, the other by a projection to its variance
     ``softplus(.) + min_var``. ``dtype``: the layers' compute dtype (``None``: float32); the
-    two outputs are float32 in any case.
+    two outputs are float32 in any case. ``norm``, ``act``: each of the three hidden layers is
+    dense, ``norm``, ``act`` (:func:`hip_jax.model.networks.hidden`; default ELU, no norm).
     """
 
     latent_size: int
     units: int = 240
     min_var: float = 1e-4
     dtype: Any = None
+    norm: str = "none"
+    act: str = "elu"
 
     @nn.compact
     def __call__(self, context: Context) -> tuple[jax.Array, jax.Array]:
         x = jnp.concatenate(
             [context.obs, context.action, context.reward[..., None], context.next_obs], -1)
         dt = self.dtype
-        h = nn.elu(dense(self.units, dt, name="shared")(x))
-        m = nn.elu(dense(self.units, dt, name="mean_hidden")(h))
-        v = nn.elu(dense(self.units, dt, name="var_hidden")(h))
+        layer = lambda y, name: hidden(y, self.units, dt, self.norm, self.act, name)
+        h = layer(x, "shared")
+        m = layer(h, "mean_hidden")
+        v = layer(h, "var_hidden")
         mean = to_float32(dense(self.latent_size, dt, name="mean_out")(m), dt)
         raw_var = to_float32(dense(self.latent_size, dt, name="var_out")(v), dt)
         return mean, jax.nn.softplus(raw_var) + self.min_var
@@ -126,6 +130,8 @@ class TaskInference(nn.Module):
     prior_mean: float = 0.0
     prior_var: float = 1.0
     dtype: Any = None  # the set encoder's compute dtype; the aggregation is float32
+    norm: str = "none"  # the set encoder's hidden layers (SetEncoder)
+    act: str = "elu"
 
     @nn.compact
     def __call__(self, context: Context) -> tuple[jax.Array, jax.Array]:
@@ -133,7 +139,7 @@ class TaskInference(nn.Module):
             raise ValueError(
                 f"context_padding={self.context_padding!r} is invalid: allowed 'mask', 'zeros'")
         means, variances = SetEncoder(self.latent_size, self.units, self.min_var, self.dtype,
-                                      name="set_encoder")(context)
+                                      self.norm, self.act, name="set_encoder")(context)
         mask = context.mask if self.context_padding == "mask" else None
         return bayesian_aggregation(means, variances, mask, self.prior_mean, self.prior_var,
                                     self.forgetting)

@@ -53,7 +53,8 @@ def behaviour_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
         model=agent.model, actor=agent.actor, critic=agent.critic, start_mask=start_mask,
         norm=state.norm)
     (a_loss, aux), a_grads = jax.value_and_grad(loss_fn, has_aux=True)(state.actor_params)
-    v_fn = lambda p: losses.value_loss(p, aux, critic=agent.critic)
+    v_fn = lambda p: losses.value_loss(p, aux, critic=agent.critic, cfg=agent.cfg,
+                                       target_params=state.target_params)
     v_loss, v_grads = jax.value_and_grad(v_fn)(state.critic_params)
     a_up, a_opt = agent.actor_opt.update(a_grads, state.actor_opt, state.actor_params)
     v_up, v_opt = agent.critic_opt.update(v_grads, state.critic_opt, state.critic_params)

@@ -1,0 +1,86 @@
+"""Named bundles of :class:`~hip_jax.config.AgentConfig` fields: ``BEHAVIORS`` (the actor's
+objective, ``AgentConfig.behavior``) and ``MODELS`` (the world model's and critic's recipe,
+``AgentConfig.model``). Setting ``behavior`` or ``model`` (an override, a registry entry, a
+preset argument) sets every field of its bundle; overrides given later win. The two bundles
+share no field, so ``agent.model=dreamerv3 agent.behavior=dreamerv3`` is DreamerV3's world
+model, critic and actor together (``dreamerv3_tanh`` with Dreamer v1's tanh-Normal).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+# Named bundles of the behaviour-learning options (``AgentConfig.behavior``). "dreamerv1" is the
+# paper's behaviour (every option at its default).
+BEHAVIORS: dict[str, dict[str, Any]] = {
+    "dreamerv1": dict(actor_dist="tanh_normal", actor_entropy=0.0, actor_grad="dynamics",
+                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
+    # DreamerV2's continuous-control actor (configs.yaml: actor dist auto -> trunc_normal,
+    # actor_grad auto -> dynamics, dmc_proprio actor_ent 1e-4)
+    "dreamerv2": dict(actor_dist="trunc_normal", actor_entropy=1e-4, actor_grad="dynamics",
+                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
+    # DreamerV3's actor (configs.yaml: policy_dist_cont bounded_normal, imag_loss actent 3e-4,
+    # retnorm perc 5/95 rate 0.01, ac_grads False: REINFORCE)
+    "dreamerv3": dict(actor_dist="bounded_normal", actor_entropy=3e-4, actor_grad="reinforce",
+                      actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
+    # Not a published Dreamer: DreamerV3's actor objective on Dreamer v1's tanh-Normal, a
+    # deviation from the paper adopted by measurement (issue 18, results/behaviour-search/,
+    # stage 4): the only variant that takes the Oracle out of the saturated-pose trap on the
+    # target-velocity pair entry (smoke preset, 3 seeds, 200k env steps: target 0 -80 with
+    # mean |a| 0.35, target 2 -340, standing still -1 and -1,000; Dreamer v1 -257 with |a| 0.88
+    # and -889). Slower than Dreamer v1 on HalfCheetah forwards at 40k, so no preset uses it.
+    "dreamerv3_tanh": dict(actor_dist="tanh_normal", actor_entropy=3e-4, actor_grad="reinforce",
+                           actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
+}
+
+# Named bundles of the world-model and critic options (``AgentConfig.model``). "dreamerv1" is
+# the paper's model: every one of these fields at its default. Sizes (stoch_size, deter_size,
+# units, layers) stay the preset's.
+MODELS: dict[str, dict[str, Any]] = {
+    "dreamerv1": dict(symlog_obs=False, reward_dist="normal", value_dist="normal",
+                      twohot_bins=255, head_zero_init=False, latent="gaussian",
+                      latent_classes=32, unimix=0.01, norm="none", activation="elu",
+                      kl_loss="balanced", kl_dyn_scale=0.5, kl_rep_scale=0.1, free_nats=3.0,
+                      value_slowreg=0.0, target_update="soft", target_tau=0.05),
+    # DreamerV3's world model and critic (Hafner et al. 2023; the repository danijar/dreamerv3,
+    # HEAD e3f0224 unless named): symlog inputs and targets (rssm.py Encoder symlog: True,
+    # Decoder symlog_mse), symexp two-hot reward and value of 255 bins with zero-initialised
+    # output layers (configs.yaml rewhead / value: output symexp_twohot, bins 255, outscale
+    # 0.0), 32 x 32 categorical latents with 1% uniform mix (first release ec526b9
+    # configs.yaml rssm: stoch 32, classes 32, unimix 0.01; HEAD: classes 64, size1m of
+    # dmc_proprio: classes 4), LayerNorm + SiLU (ec526b9: norm layer, act silu; HEAD: norm rms),
+    # the dyn / rep split with free bits 1 (ec526b9 loss_scales dyn 0.5, rep 0.1, dyn_loss /
+    # rep_loss free 1.0; HEAD: dyn 1.0, rssm free_nats 1.0), and the critic regularised
+    # towards its EMA (agent.py imag_loss slowreg 1.0; configs.yaml slowvalue rate 0.02,
+    # every 1: our soft target critic with tau 0.02).
+    "dreamerv3": dict(symlog_obs=True, reward_dist="symexp_twohot", value_dist="symexp_twohot",
+                      twohot_bins=255, head_zero_init=True, latent="categorical",
+                      latent_classes=32, unimix=0.01, norm="layer", activation="silu",
+                      kl_loss="split", kl_dyn_scale=0.5, kl_rep_scale=0.1, free_nats=1.0,
+                      value_slowreg=1.0, target_update="soft", target_tau=0.02),
+}
+
+
+def _bundle(kind: str, table: dict[str, dict[str, Any]], name: Any) -> dict[str, Any]:
+    if not isinstance(name, str) or name not in table:
+        raise ValueError(f"AgentConfig.{kind}={name!r} is invalid: allowed one of "
+                         f"{tuple(table)}")
+    return {**table[name], kind: name}
+
+
+def behavior_fields(name: Any) -> dict[str, Any]:
+    """The fields that the behaviour bundle ``name`` sets (``BEHAVIORS``), its name included."""
+    return _bundle("behavior", BEHAVIORS, name)
+
+
+def model_fields(name: Any) -> dict[str, Any]:
+    """The fields that the model bundle ``name`` sets (``MODELS``), its name included."""
+    return _bundle("model", MODELS, name)
+
+
+def bundle_fields(fields: dict[str, Any]) -> dict[str, Any]:
+    """The fields of the bundles that ``fields`` names (``behavior``, ``model``; default
+    ``dreamerv1`` for both), then ``fields`` themselves: what a config built from ``fields``
+    holds."""
+    return {**behavior_fields(fields.get("behavior", "dreamerv1")),
+            **model_fields(fields.get("model", "dreamerv1")), **fields}
