@@ -1,0 +1,210 @@
+"""Single-task DMC against DreamerV3's published learning curves (the held-out reference).
+
+    python benchmarks/dmc_single_task.py OUT --dreamerv3-scores PATH [--tasks T,T,...]
+        [--variants NAME,NAME,...] [--seeds 3] [--env-steps 100000] [--preset smoke]
+        [--at 50000,100000] [--report-only]
+
+Vanilla Dreamer (no task input) of hip_jax on DMC single tasks, one run folder per task and
+variant (``OUT/<task>/<variant>``, seeds vmapped in one ``python -m hip_jax.run`` process each,
+one after another; a folder that exists is continued with ``--extend``, so an interrupted
+benchmark resumes), then a report beside DreamerV3's own curves:
+
+- ``OUT/dmc_single_task.md``: per task and variant the IQM over seeds of the evaluation return
+  at each ``--at`` step (the last evaluation at or before it; ``-`` until every seed is there),
+  DreamerV3's mean over its seeds at the same env steps, the fraction of it reached, and the wall
+  time of the run (the sum of its chunks' ``chunk_seconds``, compilation included);
+- ``OUT/dmc_single_task.png``: return against env steps, one panel per task, the IQM and 95%
+  stratified-bootstrap band of each variant, DreamerV3's mean and the range of its seeds.
+
+The reference is DreamerV3's published file ``scores/dmc_proprio-dreamerv3.json.gz`` of the
+repository danijar/dreamerv3 (a list of ``{"task", "method", "seed", "xs", "ys"}``, 5 seeds a
+task, an evaluation every 10k env steps), read at run time from the path given: nothing of it is
+copied here. Its ``xs`` are env steps at DreamerV3's HEAD DMC setting ``repeat: 1``
+(``dreamerv3/configs.yaml`` ``env.dmc``); hip_jax's registry entries use action repeat 2 and
+count env steps (frames) as Dreamer v1 does, so both axes count simulator control steps and
+compare at equal env steps (the policy of hip_jax acts half as often).
+
+Variants (``--variants``, names of :data:`VARIANTS`): ``v1_v3tanh`` is today's agent (Dreamer v1's
+world model with the adopted behaviour ``dreamerv3_tanh``), ``v3`` DreamerV3's world model and
+critic with its actor (``agent.model=dreamerv3 agent.behavior=dreamerv3``), ``v3_tanh`` the same
+model with the adopted behaviour. Sizes and train ratio are the preset's for every variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from hip_jax.report import analysis, plots
+
+# registry entry -> DreamerV3's task name in its scores file
+TASKS = {"pendulum_swingup": "dmc_pendulum_swingup", "cup_catch": "dmc_ball_in_cup_catch",
+         "walker_walk": "dmc_walker_walk", "cheetah_run": "dmc_cheetah_run"}
+VARIANTS = {
+    "v1_v3tanh": ("agent.behavior=dreamerv3_tanh",),
+    "v3": ("agent.model=dreamerv3", "agent.behavior=dreamerv3"),
+    "v3_tanh": ("agent.model=dreamerv3", "agent.behavior=dreamerv3_tanh"),
+}
+
+
+def load_reference(path: str, task: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(xs [P], ys [seeds, P])`` of DreamerV3's runs of ``task`` in the scores file ``path``
+    (a ``.json.gz`` or plain ``.json`` list of ``{"task", "seed", "xs", "ys"}``)."""
+    opener = gzip.open if path.endswith(".gz") else open
+    with opener(path, "rt") as f:
+        runs = [r for r in json.load(f) if r.get("task") == task]
+    if not runs:
+        raise ValueError(f"--dreamerv3-scores {path}: no runs of task {task!r}")
+    xs = np.asarray(runs[0]["xs"], np.float64)
+    ys = []
+    for r in runs:  # every seed on the first seed's steps
+        ys.append(np.interp(xs, np.asarray(r["xs"], np.float64), np.asarray(r["ys"], np.float64),
+                            left=np.nan, right=np.nan))
+    return xs, np.asarray(ys)
+
+
+def reference_at(xs: np.ndarray, ys: np.ndarray, step: float) -> float:
+    """DreamerV3's mean over seeds at ``step`` env steps, linear between its evaluations
+    (``NaN`` outside them)."""
+    return float(np.interp(step, xs, np.nanmean(ys, 0), left=np.nan, right=np.nan))
+
+
+def score_at(run: plots.AgentRuns, step: float) -> tuple[float, int]:
+    """``(IQM over seeds of the last evaluation at or before step, seeds that reached step)``;
+    the IQM is ``NaN`` unless every seed has an evaluation at or after ``step``."""
+    steps, scores, _ = plots.eval_matrix(run)
+    reached = [np.any(~np.isnan(row) & (steps >= step)) for row in scores]
+    finals = []
+    for row in scores:
+        ok = ~np.isnan(row) & (steps <= step)
+        finals.append(row[ok][-1] if np.any(ok) else np.nan)
+    finals = np.asarray(finals)
+    if not all(reached) or np.any(np.isnan(finals)):
+        return float("nan"), int(sum(reached))
+    return analysis.iqm(finals), len(finals)
+
+
+def wall_seconds(run: plots.AgentRuns) -> float:
+    """Wall time of the run: the chunks' ``chunk_seconds`` of its first seed (the seeds share
+    one process, so every seed logs the same)."""
+    records = next(iter(run.records.values()))
+    return float(sum(r.get("chunk_seconds") or 0.0 for r in records))
+
+
+def run_variant(out: str, task: str, variant: str, args) -> int:
+    folder = os.path.join(out, task, variant)
+    cmd = [sys.executable, "-m", "hip_jax.run", "--exp", task, "--agent", "vanilla",
+           "--seeds", str(args.seeds), "--preset", args.preset, "--out", folder,
+           "--no-progress", f"train.env_steps={args.env_steps}", *VARIANTS[variant]]
+    if os.path.isfile(os.path.join(folder, "config.json")):
+        cmd.append("--extend")
+    print(" ".join(cmd), flush=True)
+    return subprocess.call(cmd)
+
+
+def report(out: str, tasks, variants, at, scores_path: str) -> str:
+    """Write the table and the figure of what ``out`` holds; returns the table."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["| task | variant | seeds | " + " | ".join(
+        f"IQM at {s // 1000}k | DreamerV3 at {s // 1000}k | fraction" for s in at)
+        + " | wall time |", "|---|---|---:|" + "---:|---:|---:|" * len(at) + "---:|"]
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        right = max(at)
+        xs, ys = load_reference(scores_path, TASKS[task])
+        ax.plot(xs, np.nanmean(ys, 0), "k--", label="DreamerV3 (published, mean)")
+        ax.fill_between(xs, np.nanmin(ys, 0), np.nanmax(ys, 0), color="k", alpha=0.1)
+        for variant in variants:
+            folder = os.path.join(out, task, variant)
+            runs = plots.find_runs(folder) if os.path.isdir(folder) else []
+            if not runs:
+                continue
+            run = runs[0]
+            steps, scores, _ = plots.eval_matrix(run)
+            curve = analysis.learning_curve(scores, reps=1000)
+            ax.plot(steps, curve.point, label=variant)
+            ax.fill_between(steps, curve.low, curve.high, alpha=0.2)
+            right = max(right, float(steps.max()))
+            cells = []
+            for s in at:
+                ours, n = score_at(run, s)
+                ref = reference_at(xs, ys, s)
+                frac = ours / ref if np.isfinite(ours) and ref > 0 else float("nan")
+                cells.append(f"{_fmt(ours)} | {_fmt(ref)} | {_fmt(frac, 2)}")
+            lines.append(f"| {task} | {variant} | {len(run.records)} | " + " | ".join(cells)
+                         + f" | {wall_seconds(run) / 60:.0f} min |")
+        ax.set_title(task)
+        ax.set_xlabel("env steps")
+        ax.set_xlim(0, 1.05 * right)  # the reference runs on to 500k
+    axes[0][0].set_ylabel("evaluation return")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "dmc_single_task.png"), dpi=120)
+    table = "\n".join(lines) + "\n"
+    with open(os.path.join(out, "dmc_single_task.md"), "w") as f:
+        f.write(table)
+    return table
+
+
+def _fmt(x: float, digits: int = 0) -> str:
+    return "-" if not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _names(text: str, allowed, flag: str) -> list[str]:
+    names = [t for t in text.split(",") if t]
+    bad = [t for t in names if t not in allowed]
+    if bad or not names:
+        print(f"{flag}={text!r} is invalid: allowed a comma-separated list of {sorted(allowed)}",
+              file=sys.stderr)
+        raise SystemExit(2)
+    return names
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("out")
+    p.add_argument("--dreamerv3-scores", required=True,
+                   help="DreamerV3's scores/dmc_proprio-dreamerv3.json.gz")
+    p.add_argument("--tasks", default=",".join(TASKS))
+    p.add_argument("--variants", default="v1_v3tanh,v3")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--env-steps", type=int, default=100_000)
+    p.add_argument("--preset", default="smoke")
+    p.add_argument("--at", default="50000,100000")
+    p.add_argument("--report-only", action="store_true")
+    args = p.parse_args(argv)
+    tasks = _names(args.tasks, TASKS, "--tasks")
+    variants = _names(args.variants, VARIANTS, "--variants")
+    try:
+        at = [int(s) for s in args.at.split(",")]
+    except ValueError:
+        print(f"--at={args.at!r} is invalid: allowed comma-separated env steps", file=sys.stderr)
+        return 2
+    if not os.path.isfile(args.dreamerv3_scores):
+        print(f"--dreamerv3-scores={args.dreamerv3_scores!r} is invalid: allowed the path of "
+              "DreamerV3's scores/dmc_proprio-dreamerv3.json.gz", file=sys.stderr)
+        return 2
+    os.makedirs(args.out, exist_ok=True)
+    if not args.report_only:
+        for task in tasks:
+            for variant in variants:
+                rc = run_variant(args.out, task, variant, args)
+                if rc:
+                    print(f"{task} {variant}: exit {rc}", file=sys.stderr)
+                    return rc
+    print(report(args.out, tasks, variants, at, args.dreamerv3_scores))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
