@@ -18,7 +18,7 @@ from scipy import stats
 
 import hip_jax.envs as envs
 from hip_jax.envs import dmc, wrappers
-from hip_jax.envs.dmc.tasks import BENCHMARKS, PREFIX, TASKS, tolerance
+from hip_jax.envs.dmc.tasks import BENCHMARKS, PREFIX, REDUCED, TASKS, tolerance
 
 # The paper's Table "Multi-task benchmarks" (Appendix C.2), transcribed from the .tex.
 PAPER = {
@@ -42,7 +42,10 @@ def test_names_cover_the_issue_and_the_paper():
     assert {n: " ".join(t) for n, (_, t) in BENCHMARKS.items()} == PAPER
     assert set(PAPER) <= set(got)
     singles = {f"{PREFIX[d]}_{t}" for d in TASKS for t in TASKS[d]}
-    assert set(got) == singles | set(PAPER)
+    assert set(got) == singles | set(PAPER) | set(REDUCED)
+    assert not set(REDUCED) & set(PAPER)
+    for domain, skills in REDUCED.values():  # skills of opposite direction, dense rewards
+        assert len(skills) == 2 and all(s in TASKS[domain] for s in skills)
     assert len(TASKS["cheetah"]) == 11 and len(TASKS["walker"]) == 11  # walker adds dm's stand
     assert set(dmc.names()) <= set(envs.names())  # the registry dispatches to this module
     assert isinstance(envs.make("cup_catch"), dmc.DMCEnv)
@@ -57,7 +60,7 @@ def test_attributes_match_dm_control(domain):
         assert env.domain == domain
         assert env.observation_size == obs_size
         assert env.action_size == denv.action_spec().shape[0]
-        assert env.task_size == (len(env.tasks) if name in BENCHMARKS else 0)
+        assert env.task_size == (len(env.tasks) if name in {**BENCHMARKS, **REDUCED} else 0)
         assert env.episode_length == 1000 and abs(env.dt - denv.control_timestep()) < 1e-12
         assert env.n_sub_steps * env.mj_model.opt.timestep == pytest.approx(env.dt)
         # TD-MPC2's walker model keeps dm_control's motors (ctrlrange -1 1, same gears), so no

@@ -5,7 +5,8 @@ Names (see :func:`names`):
   ``walker_headstand``, ``cup_catch``, ``cup_spin``, ``pendulum_swingup``, ... (every task of
   :data:`hip_jax.envs.dmc.tasks.TASKS`); ``task_size`` 0.
   multi-task benchmarks ``cheetah_4``, ``cheetah_10``, ``walker_4``, ``walker_8``, ``cup_2``,
-  ``pendulum_2`` (the paper's Table "Multi-task benchmarks"): each episode draws one task
+  ``pendulum_2`` (the paper's Table "Multi-task benchmarks"), and the reduced ``cheetah_2`` (run,
+  run backwards) and ``walker_2`` (walk, walk backwards): each episode draws one task
   uniformly with the reset key (inter-episodic objective change); the oracle task vector
   ``info["task"]`` is the one-hot task id (Appendix C.2: "a unique one-hot vector").
 
@@ -27,7 +28,7 @@ from hip_jax.checks import check_int
 from hip_jax.envs import solver
 from hip_jax.envs.base import State
 from hip_jax.envs.dmc import domains
-from hip_jax.envs.dmc.tasks import BENCHMARKS, PREFIX, TASKS
+from hip_jax.envs.dmc.tasks import BENCHMARKS, PREFIX, REDUCED, TASKS
 
 EPISODE_LENGTH = 1000
 
@@ -37,8 +38,9 @@ def _single_names() -> dict[str, tuple[str, tuple[str, ...]]]:
 
 
 def names() -> tuple[str, ...]:
-    """Every DMC environment name: the single tasks, then the multi-task benchmarks."""
-    return tuple(_single_names()) + tuple(BENCHMARKS)
+    """Every DMC environment name: the single tasks, the paper's multi-task benchmarks, then the
+    reduced two-skill ones."""
+    return tuple(_single_names()) + tuple(BENCHMARKS) + tuple(REDUCED)
 
 
 class DMCEnv:
@@ -212,7 +214,7 @@ def make(name: str, **kwargs) -> DMCEnv:
         raise ValueError(
             f"unknown keyword(s) {bad} for DMC environment {name!r}; allowed: {allowed}"
         )
-    table = {**_single_names(), **BENCHMARKS}
+    table = {**_single_names(), **BENCHMARKS, **REDUCED}
     if name not in table:
         raise ValueError(f"unknown DMC environment {name!r}; allowed: {names()}")
     domain, tasks = table[name]

@@ -351,3 +351,12 @@ BENCHMARKS: dict[str, tuple[str, tuple[str, ...]]] = {
     "cup_2": ("ball_in_cup", ("catch", "spin")),
     "pendulum_2": ("pendulum", ("swingup", "spin")),
 }
+
+# Reduced benchmarks, not in the paper, for studies on two CPU cores (experiments/studies.toml):
+# two skills of opposite direction, each with a dense reward, so that an agent blind to the skill
+# can at best learn one of them (or stand still) while the paper's cheetah_4 / walker_4 mix
+# directions and poses.
+REDUCED: dict[str, tuple[str, tuple[str, ...]]] = {
+    "cheetah_2": ("cheetah", ("run", "run_backwards")),
+    "walker_2": ("walker", ("walk", "walk_backwards")),
+}
