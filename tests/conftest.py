@@ -24,9 +24,9 @@ from hip_jax.training import replay, run_folder
 hip_jax.enable_compilation_cache()
 
 # measured in a clean-clone `make test` with an empty compilation cache (3 workers, 2 cores,
-# 2026-12-15, 31 min 49 s of tests): Hopper learning 1,277 s, HalfCheetah learning 883 s,
-# sharding 520 s, the runner file's fixture 500 s (test_runner.py, then named test_train.py);
-# every other test is under four minutes
+# AMD EPYC, 2026-12-21, 62 min 20 s of tests): Hopper learning 1,869 s, HalfCheetah learning
+# 1,206 s, sharding 839 s, the runner file about 2,500 s in all (its longest test 574 s);
+# every other test is under six minutes
 LONGEST_FIRST = ("test_learning_hopper.py", "test_runner.py", "test_learning.py",
                  "test_sharding.py")
 
