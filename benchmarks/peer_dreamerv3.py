@@ -49,7 +49,6 @@ import time
 import numpy as np
 from _common import commit
 
-HERE = os.path.dirname(os.path.abspath(__file__))
 # The peer's process without its per-step rendering: dm_control's Physics.render returns a
 # black frame of the requested size (the peer asks for 64 x 64); then its main.py as a script.
 RENDERLESS = (

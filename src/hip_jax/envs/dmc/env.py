@@ -37,10 +37,15 @@ def _single_names() -> dict[str, tuple[str, tuple[str, ...]]]:
     return {f"{PREFIX[d]}_{t}": (d, (t,)) for d, tasks in TASKS.items() for t in tasks}
 
 
-def names() -> tuple[str, ...]:
-    """Every DMC environment name: the single tasks, the paper's multi-task benchmarks, then the
+def _table() -> dict[str, tuple[str, tuple[str, ...]]]:
+    """name -> (domain, tasks): the single tasks, the paper's multi-task benchmarks, then the
     reduced two-skill ones."""
-    return tuple(_single_names()) + tuple(BENCHMARKS) + tuple(REDUCED)
+    return {**_single_names(), **BENCHMARKS, **REDUCED}
+
+
+def names() -> tuple[str, ...]:
+    """Every DMC environment name, in :func:`_table`'s order."""
+    return tuple(_table())
 
 
 class DMCEnv:
@@ -214,7 +219,7 @@ def make(name: str, **kwargs) -> DMCEnv:
         raise ValueError(
             f"unknown keyword(s) {bad} for DMC environment {name!r}; allowed: {allowed}"
         )
-    table = {**_single_names(), **BENCHMARKS, **REDUCED}
+    table = _table()
     if name not in table:
         raise ValueError(f"unknown DMC environment {name!r}; allowed: {names()}")
     domain, tasks = table[name]
