@@ -1,4 +1,4 @@
-"""The experiment registry, presets and overrides (issue 5): no compilation needed."""
+"""The experiment registry, presets and overrides: no compilation needed."""
 
 from __future__ import annotations
 
@@ -33,6 +33,23 @@ def test_the_papers_experiments_are_registered_and_documented():
         assert name in names
     for name in names:
         assert f"`{name}`" in readme, f"{name} missing from the README's experiment table"
+
+
+def test_the_registry_is_package_data_and_HIP_JAX_EXPERIMENTS_replaces_it(tmp_path, monkeypatch):
+    """Without the variable the registry is the package's own folder (what a wheel ships, see
+    test_package.py); with it, the named folder's files are the whole registry."""
+    monkeypatch.delenv("HIP_JAX_EXPERIMENTS", raising=False)
+    assert experiments.experiments_dir() == Path(experiments.__file__).parent
+    assert {p.name for p in experiments.experiments_dir().glob("*.toml")} == {
+        "paper.toml", "dmc.toml", "studies.toml"}
+    (tmp_path / "mine.toml").write_text(
+        '[my_cheetah]\ndescription = "d"\npaper = "p"\nenv = "halfcheetah"\n')
+    monkeypatch.setenv("HIP_JAX_EXPERIMENTS", str(tmp_path))
+    assert experiments.names() == ["my_cheetah"]
+    assert experiments.build("my_cheetah", "vanilla", "tiny").env.name == "halfcheetah"
+    monkeypatch.setenv("HIP_JAX_EXPERIMENTS", str(tmp_path / "empty"))
+    with pytest.raises(ValueError, match="no experiment files"):
+        experiments.names()
 
 
 @pytest.mark.parametrize("name", experiments.names())

@@ -1,10 +1,12 @@
 """The experiment registry: every experiment of the paper by name, presets and overrides.
 
-The entries live in TOML files under the repository's ``experiments/`` folder (or the folder named
-by ``$HIP_JAX_EXPERIMENTS``); each fixes the environment, its non-stationarity, the budget and the
-agent hyperparameters the paper gives. :func:`build` turns (experiment, agent, preset, overrides)
-into a validated :class:`~hip_jax.config.Config`; every failure is a ``ValueError`` that names the
-bad value and lists what is allowed, raised before anything compiles.
+The entries live in TOML files that ship inside this package (``hip_jax/experiments/*.toml``, read
+with :mod:`importlib.resources`, so an installed wheel has them), or in the folder named by
+``$HIP_JAX_EXPERIMENTS``, which replaces them; each fixes the environment, its non-stationarity,
+the budget and the agent hyperparameters the paper gives. :func:`build` turns (experiment, agent,
+preset, overrides) into a validated :class:`~hip_jax.config.Config`; every failure is a
+``ValueError`` that names the bad value and lists what is allowed, raised before anything
+compiles.
 
 Agents (paper section 4): ``hip`` (HiP-Dreamer, ``task_source="inferred"``), ``vanilla`` (Dreamer,
 ``"none"``), ``oracle`` (the true task vector, ``"oracle"``).
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import importlib.resources
 import os
 from functools import cache
 from pathlib import Path
@@ -63,7 +66,9 @@ def experiments_dir() -> Path:
     env = os.environ.get("HIP_JAX_EXPERIMENTS")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[2] / "experiments"
+    # the package's own folder: a real directory for an editable install and for a wheel
+    # installed by pip (the registry is not read from a zip import)
+    return Path(str(importlib.resources.files(__name__)))
 
 
 @cache
@@ -71,8 +76,9 @@ def _load(directory: str) -> dict[str, Experiment]:
     folder = Path(directory)
     files = sorted(folder.glob("*.toml"))
     if not files:
-        raise ValueError(f"no experiment files (*.toml) in {folder}: set HIP_JAX_EXPERIMENTS to "
-                         "the repository's experiments/ folder")
+        raise ValueError(f"no experiment files (*.toml) in {folder}: set HIP_JAX_EXPERIMENTS to a "
+                         "folder of registry files, or reinstall hip_jax (its wheel ships "
+                         "hip_jax/experiments/*.toml)")
     registry: dict[str, Experiment] = {}
     for path in files:
         with open(path, "rb") as f:
