@@ -1,6 +1,7 @@
 """Frozen, validated configuration (``agent``: AgentConfig; ``run``: EnvConfig, TrainConfig,
-Config; ``bundles``: the named bundles of agent fields, BEHAVIORS and MODELS; ``fields``: the
-shared checks). Where the defaults come from: ``agent``'s docstring.
+Config; ``bundles``: the named overlays, PRESETS (agent and train side by side), BEHAVIORS and
+MODELS; ``fields``: the checks of the field tables). Where the defaults come from: ``agent``'s
+docstring.
 
 A config is a hashable frozen dataclass, so it can be closed over by jitted functions. Bad values
 raise ``ValueError`` on construction, before anything compiles::
@@ -18,7 +19,6 @@ from hip_jax.config.agent import (
     KL_LOSSES,
     LATENTS,
     NORMS,
-    PRESETS,
     RETURN_NORMS,
     SCALAR_DISTS,
     TARGET_UPDATES,
@@ -28,6 +28,7 @@ from hip_jax.config.agent import (
 from hip_jax.config.bundles import (
     BEHAVIORS,
     MODELS,
+    PRESETS,
     behavior_fields,
     bundle_fields,
     model_fields,

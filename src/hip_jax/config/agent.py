@@ -1,5 +1,6 @@
-"""The agent's hyperparameters: :class:`AgentConfig` and its presets (the named bundles of its
-fields, ``BEHAVIORS`` and ``MODELS``: :mod:`hip_jax.config.bundles`).
+"""The agent's hyperparameters: :class:`AgentConfig`, validated by a field table (``_RULES``);
+its presets and named bundles (``PRESETS``, ``BEHAVIORS``, ``MODELS``) are the overlays of
+:mod:`hip_jax.config.bundles`.
 
 Defaults follow the paper (Appendix B.3: set encoder 240 units, latent task of 20 dimensions,
 context of N = 20 transitions, KL balancing, target critic) and Dreamer v1 for everything the
@@ -11,8 +12,27 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from hip_jax.config.bundles import BEHAVIORS, MODELS, behavior_fields, bundle_fields, model_fields
-from hip_jax.config.fields import is_real, set_int
+from hip_jax.config.bundles import (
+    BEHAVIORS,
+    MODELS,
+    PRESETS,
+    behavior_fields,
+    bundle_fields,
+    model_fields,
+)
+from hip_jax.config.fields import (
+    FINITE,
+    NON_NEGATIVE,
+    POSITIVE,
+    UNIT,
+    UNIT_OPEN_HIGH,
+    UNIT_OPEN_LOW,
+    boolean,
+    fail,
+    integer,
+    one_of,
+    validate,
+)
 
 TASK_SOURCES = ("inferred", "none", "oracle")
 CONTEXT_PADDINGS = ("mask", "zeros")
@@ -28,13 +48,9 @@ SCALAR_DISTS = ("normal", "symexp_twohot")  # hip_jax.model.heads
 KL_LOSSES = ("balanced", "split")  # hip_jax.model.kl
 
 __all__ = ["ACTIVATIONS", "ACTOR_DISTS", "ACTOR_GRADS", "BEHAVIORS", "COMPUTE_DTYPES",
-           "CONTEXT_PADDINGS", "KL_LOSSES", "LATENTS", "MODELS", "NORMS", "PRESETS",
+           "CONTEXT_PADDINGS", "KL_LOSSES", "LATENTS", "MODELS", "NORMS",
            "RETURN_NORMS", "SCALAR_DISTS", "TARGET_UPDATES", "TASK_SOURCES", "AgentConfig",
            "behavior_fields", "model_fields"]
-
-
-def _fail(name: str, value: Any, allowed: str) -> None:
-    raise ValueError(f"AgentConfig.{name}={value!r} is invalid: allowed {allowed}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,105 +245,51 @@ class AgentConfig:
     unroll: int = 1
 
     def __post_init__(self):
-        if self.task_source not in TASK_SOURCES:
-            _fail("task_source", self.task_source, f"one of {TASK_SOURCES}")
-        if self.context_padding not in CONTEXT_PADDINGS:
-            _fail("context_padding", self.context_padding, f"one of {CONTEXT_PADDINGS}")
-        if self.target_update not in TARGET_UPDATES:
-            _fail("target_update", self.target_update, f"one of {TARGET_UPDATES}")
-        if self.compute_dtype not in COMPUTE_DTYPES:
-            _fail("compute_dtype", self.compute_dtype, f"one of {COMPUTE_DTYPES}")
-        for name, allowed in (("behavior", tuple(BEHAVIORS)), ("actor_dist", ACTOR_DISTS),
-                              ("actor_grad", ACTOR_GRADS), ("return_norm", RETURN_NORMS),
-                              ("model", tuple(MODELS)), ("latent", LATENTS), ("norm", NORMS),
-                              ("activation", ACTIVATIONS), ("reward_dist", SCALAR_DISTS),
-                              ("value_dist", SCALAR_DISTS), ("kl_loss", KL_LOSSES)):
-            if getattr(self, name) not in allowed:
-                _fail(name, getattr(self, name), f"one of {allowed}")
-        positive_ints = (
-            "latent_task_size", "set_encoder_units", "context_size", "deter_size", "stoch_size",
-            "hidden_size", "encoder_units", "decoder_units", "units", "horizon",
-            "target_period", "batch_size", "seq_len", "unroll",
-        )
-        for name in positive_ints:
-            set_int(self, name, 1)
-        for name in ("pcont", "reward_action", "symlog_obs", "head_zero_init"):
-            if not isinstance(getattr(self, name), bool):
-                _fail(name, getattr(self, name), "true or false")
-        for name in ("encoder_layers", "decoder_layers", "reward_layers", "value_layers",
-                     "actor_layers", "pcont_layers"):
-            set_int(self, name, 0)
-        set_int(self, "latent_classes", 2)
-        set_int(self, "twohot_bins", 3, "an odd integer >= 3")
+        validate(self, _RULES)
         if self.twohot_bins % 2 == 0:
-            _fail("twohot_bins", self.twohot_bins, "an odd integer >= 3")
-        positive = (
-            "task_prior_var", "task_min_var", "min_std", "actor_init_std", "actor_mean_scale",
-            "actor_min_std", "model_lr", "actor_lr", "value_lr", "grad_clip", "adam_eps",
-        )
-        for name in positive:
-            value = getattr(self, name)
-            if not is_real(value) or not value > 0:
-                _fail(name, value, "a finite number > 0")
-        non_negative = ("free_nats", "kl_scale", "reward_loss_scale", "expl_noise",
-                        "pcont_scale", "actor_entropy", "kl_dyn_scale", "kl_rep_scale",
-                        "value_slowreg")
-        for name in non_negative:
-            value = getattr(self, name)
-            if not is_real(value) or not value >= 0:
-                _fail(name, value, "a finite number >= 0")
-        if not is_real(self.task_prior_mean):
-            _fail("task_prior_mean", self.task_prior_mean, "a finite number")
-        for name in ("task_forgetting", "target_tau", "discount"):
-            value = getattr(self, name)
-            if not is_real(value) or not 0 < value <= 1:
-                _fail(name, value, "a number in (0, 1]")
-        for name in ("return_norm_decay", "unimix"):
-            value = getattr(self, name)
-            if not is_real(value) or not 0 <= value < 1:
-                _fail(name, value, "a number in [0, 1)")
-        for name in ("kl_balance", "lambda_", "actor_grad_mix"):
-            value = getattr(self, name)
-            if not is_real(value) or not 0 <= value <= 1:
-                _fail(name, value, "a number in [0, 1]")
+            fail(self, "twohot_bins", "an odd integer >= 3")
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> AgentConfig:
-        """A named size preset, with optional field overrides.
-
-        ``"paper"``: the paper's and Dreamer v1's sizes (the defaults). ``"tiny"``: small enough
-        that a jitted update compiles in well under a minute on a laptop CPU (tests).
-        """
+        """The agent side of a named preset (``PRESETS[name]["agent"]``,
+        :mod:`hip_jax.config.bundles`), with optional field overrides."""
         if name not in PRESETS:
             raise ValueError(f"unknown AgentConfig preset {name!r}: allowed {sorted(PRESETS)}")
         fields = {f.name for f in dataclasses.fields(AgentConfig)}
         bad = sorted(set(overrides) - fields)
         if bad:
             raise ValueError(f"unknown AgentConfig field(s) {bad}: allowed {sorted(fields)}")
-        bundles = {k: overrides.get(k, PRESETS[name].get(k, "dreamerv1"))
-                   for k in ("behavior", "model")}
-        bundle = bundle_fields(bundles)
-        return AgentConfig(**{**PRESETS[name], **bundle, **overrides})
+        sizes = PRESETS[name]["agent"]
+        bundles = {k: overrides.get(k, sizes.get(k, "dreamerv1")) for k in ("behavior", "model")}
+        return AgentConfig(**{**sizes, **bundle_fields(bundles), **overrides})
 
 
-
-PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {},
-    "tiny": dict(
-        latent_task_size=8, set_encoder_units=32, context_size=8, deter_size=32, stoch_size=8,
-        hidden_size=32, encoder_layers=2, encoder_units=64, decoder_layers=2, decoder_units=64,
-        units=64, reward_layers=2, value_layers=2, actor_layers=2, batch_size=8, seq_len=16,
-        horizon=5,
-    ),
-    # A few minutes on two CPU cores (``make run``): small networks, the paper's structure.
-    "smoke": dict(
-        latent_task_size=8, set_encoder_units=64, context_size=10, deter_size=64, stoch_size=16,
-        hidden_size=64, encoder_units=128, decoder_units=128, units=128, value_layers=2,
-        actor_layers=2, batch_size=16, seq_len=32, horizon=10, model_lr=1e-3, actor_lr=2e-4,
-        value_lr=2e-4,
-    ),
+# The field table of AgentConfig.__post_init__, checked in this order.
+_CHOICES = {
+    "task_source": TASK_SOURCES, "context_padding": CONTEXT_PADDINGS,
+    "target_update": TARGET_UPDATES, "compute_dtype": COMPUTE_DTYPES,
+    "behavior": tuple(BEHAVIORS), "actor_dist": ACTOR_DISTS, "actor_grad": ACTOR_GRADS,
+    "return_norm": RETURN_NORMS, "model": tuple(MODELS), "latent": LATENTS, "norm": NORMS,
+    "activation": ACTIVATIONS, "reward_dist": SCALAR_DISTS, "value_dist": SCALAR_DISTS,
+    "kl_loss": KL_LOSSES,
 }
-
-
-# ------------------------------------------------------------------------------------------------
-# Environment, training and run configuration (hip_jax.training.trainer; the command line).
+_RULES = (
+    *((one_of(allowed), (name,)) for name, allowed in _CHOICES.items()),
+    (integer(1), ("latent_task_size", "set_encoder_units", "context_size", "deter_size",
+                  "stoch_size", "hidden_size", "encoder_units", "decoder_units", "units",
+                  "horizon", "target_period", "batch_size", "seq_len", "unroll")),
+    (boolean, ("pcont", "reward_action", "symlog_obs", "head_zero_init")),
+    (integer(0), ("encoder_layers", "decoder_layers", "reward_layers", "value_layers",
+                  "actor_layers", "pcont_layers")),
+    (integer(2), ("latent_classes",)),
+    (integer(3, "an odd integer >= 3"), ("twohot_bins",)),
+    (POSITIVE, ("task_prior_var", "task_min_var", "min_std", "actor_init_std",
+                "actor_mean_scale", "actor_min_std", "model_lr", "actor_lr", "value_lr",
+                "grad_clip", "adam_eps")),
+    (NON_NEGATIVE, ("free_nats", "kl_scale", "reward_loss_scale", "expl_noise", "pcont_scale",
+                    "actor_entropy", "kl_dyn_scale", "kl_rep_scale", "value_slowreg")),
+    (FINITE, ("task_prior_mean",)),
+    (UNIT_OPEN_LOW, ("task_forgetting", "target_tau", "discount")),
+    (UNIT_OPEN_HIGH, ("return_norm_decay", "unimix")),
+    (UNIT, ("kl_balance", "lambda_", "actor_grad_mix")),
+)

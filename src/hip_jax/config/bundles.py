@@ -1,6 +1,13 @@
-"""Named bundles of :class:`~hip_jax.config.AgentConfig` fields: ``BEHAVIORS`` (the actor's
-objective, ``AgentConfig.behavior``) and ``MODELS`` (the world model's and critic's recipe,
-``AgentConfig.model``). Setting ``behavior`` or ``model`` (an override, a registry entry, a
+"""The named overlays of the configuration, in one place (DreamerV3's ``configs.yaml`` is the
+model: the dataclass defaults are the base, the paper's settings, and each name below an overlay
+on it):
+
+- ``PRESETS`` (``--preset``): sizes and protocol, the agent's and the training loop's side by
+  side (``AgentConfig`` and ``TrainConfig`` fields); ``paper`` is the base itself;
+- ``BEHAVIORS`` (``agent.behavior``): the actor's objective;
+- ``MODELS`` (``agent.model``): the world model's and critic's recipe.
+
+Setting ``behavior`` or ``model`` (an override, a registry entry, a
 preset argument) sets every field of its bundle; overrides given later win. The two bundles
 share no field, so ``agent.model=dreamerv3 agent.behavior=dreamerv3`` is DreamerV3's world
 model, critic and actor together (``dreamerv3_tanh`` with Dreamer v1's tanh-Normal).
@@ -9,6 +16,27 @@ model, critic and actor together (``dreamerv3_tanh`` with Dreamer v1's tanh-Norm
 from __future__ import annotations
 
 from typing import Any
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": dict(agent={}, train={}),
+    # A few minutes on two CPU cores (``make run``): small networks, the paper's structure, 4
+    # environments per seed at the paper's train ratio, short episodes, evaluation every 2 epochs.
+    "smoke": dict(
+        agent=dict(latent_task_size=8, set_encoder_units=64, context_size=10, deter_size=64,
+                   stoch_size=16, hidden_size=64, encoder_units=128, decoder_units=128,
+                   units=128, value_layers=2, actor_layers=2, batch_size=16, seq_len=32,
+                   horizon=10, model_lr=1e-3, actor_lr=2e-4, value_lr=2e-4),
+        train=dict(num_envs=4, train_steps=25, seed_steps=2_000, env_steps=40_000,
+                   eval_every=2, eval_episodes=4, episode_length=500)),
+    # The smallest shapes, for tests: a jitted update compiles in well under a minute on a CPU.
+    "tiny": dict(
+        agent=dict(latent_task_size=8, set_encoder_units=32, context_size=8, deter_size=32,
+                   stoch_size=8, hidden_size=32, encoder_layers=2, encoder_units=64,
+                   decoder_layers=2, decoder_units=64, units=64, reward_layers=2,
+                   value_layers=2, actor_layers=2, batch_size=8, seq_len=16, horizon=5),
+        train=dict(num_envs=2, train_steps=2, seed_steps=80, env_steps=480, eval_every=2,
+                   eval_episodes=2, episode_length=40)),
+}
 
 # Named bundles of the behaviour-learning options (``AgentConfig.behavior``). "dreamerv1" is the
 # paper's behaviour (every option at its default).

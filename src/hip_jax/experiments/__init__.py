@@ -27,6 +27,7 @@ from typing import Any
 
 import tomllib
 
+from hip_jax.config import PRESETS as PRESET_OVERLAYS
 from hip_jax.config import (
     AgentConfig,
     Config,
@@ -38,20 +39,9 @@ from hip_jax.config import (
 )
 
 AGENTS = {"hip": "inferred", "vanilla": "none", "oracle": "oracle"}
-PRESETS = ("paper", "smoke", "tiny")
+PRESETS = tuple(PRESET_OVERLAYS)  # hip_jax.config.bundles: agent and train overlays
 _ENTRY_KEYS = {"description", "paper", "env", "perturbations", "schedule", "period", "ranges",
                "levels", "env_steps", "action_repeat", "agent", "train", "agents"}
-
-# What the smaller presets change on top of an entry (the agent sizes come from AgentConfig).
-_PRESET_AGENT = {"paper": "paper", "smoke": "smoke", "tiny": "tiny"}
-_PRESET_TRAIN: dict[str, dict[str, Any]] = {
-    "paper": {},
-    "smoke": dict(num_envs=4, train_steps=25, seed_steps=2_000, env_steps=40_000, eval_every=2,
-                  eval_episodes=4, episode_length=500),
-    "tiny": dict(num_envs=2, train_steps=2, seed_steps=80, env_steps=480, eval_every=2,
-                 eval_episodes=2, episode_length=40),
-}
-
 
 @dataclasses.dataclass(frozen=True)
 class Experiment:
@@ -143,9 +133,8 @@ def build(experiment: str, agent: str = "hip", preset: str = "paper",
     agent_fields = {f.name: getattr(base.agent, f.name) for f in dataclasses.fields(AgentConfig)}
     default = AgentConfig()
     changed = {k: v for k, v in agent_fields.items() if v != getattr(default, k)}
-    agent_cfg = AgentConfig.preset(_PRESET_AGENT[preset],
-                                   **{**changed, "task_source": AGENTS[agent]})
-    train = dataclasses.replace(base.train, **_PRESET_TRAIN[preset])
+    agent_cfg = AgentConfig.preset(preset, **{**changed, "task_source": AGENTS[agent]})
+    train = dataclasses.replace(base.train, **PRESET_OVERLAYS[preset]["train"])
     config = dataclasses.replace(base, agent=agent_cfg, train=train)
     return apply_overrides(config, overrides)
 
