@@ -18,7 +18,7 @@ episodes (targets 0, 2, 0, 2). Stage 1: seed 0, 22k env steps (5 chunks). Stage 
 side, the paper preset (its networks and training; episodes of 500 steps and 4 fixed evaluation
 episodes, so that the same success line applies, and the paper's 100 updates per 1,000 env
 steps: folder ``stage4-paper``). The variants and the budgets were
-fixed before any curve of their stage was seen (results/behaviour-search/README.md).
+fixed before any curve of their stage was seen (results/behavior-search/README.md).
 
 Success (issue 18): at target 0 a return better than -100 per 500-step episode with mean
 |a| below 0.5, at target 2 better than standing still (-1,000).

@@ -3,7 +3,7 @@
 # behaviour) against v3_tanh (DreamerV3's objective on v1's tanh-Normal), seeds 0-2, 200k env
 # steps, the smoke preset (as stages 1-3) and the paper preset side by side, all four runs at once
 # on the one GPU, each cut at MINUTES minutes (a cut run reports its last evaluation; the table
-# says how far it got). Designed before any of its curves (results/behaviour-search/README.md).
+# says how far it got). Designed before any of its curves (results/behavior-search/README.md).
 #   bash benchmarks/gpu_behavior.sh OUT [MINUTES] [--dry-run]
 # Writes flat files into OUT: gpu_behavior.log, stage4.md, stage4-paper.md, metrics.tgz.
 # --dry-run: the tiny preset and 1,200 env steps, to check the script on a CPU.

@@ -1,11 +1,11 @@
 """The model-free reference of issue 20: Brax's SAC on hip_jax environments through
-``hip_jax.envs.brax_env``, with the task in the observation or not.
+``hip_jax.interfaces.brax_env``, with the task in the observation or not.
 
     python benchmarks/model_free.py OUT [--runs RUN,RUN,...] [--seeds 3] [--env-steps 50000]
         [--episode-length 500] [--evals 21] [--num-envs 8] [--updates-per-step 8]
         [--batch-size 256] [--min-replay 5000] [--eval-envs 16] [--plot-only]
 
-A RUN is an environment or experiment name (``hip_jax.envs.named``), with ``:task`` to append
+A RUN is an environment or experiment name (``hip_jax.interfaces.named``), with ``:task`` to append
 the oracle task vector to the observation (the model-free Oracle); the default runs are
 ``halfcheetah`` (forwards), ``halfcheetah_target_velocity_pair_inter`` (target 0 or 2 m/s per
 episode) and the same with ``:task``. Seeds run one after another in this process (Brax's SAC
@@ -56,10 +56,10 @@ import numpy as np
 from _common import commit
 
 import hip_jax
-from hip_jax import envs
-from hip_jax.envs import named
-from hip_jax.envs.brax_interface import brax_training_compat
+from hip_jax import interfaces
 from hip_jax.envs.dmc import DMCEnv
+from hip_jax.interfaces import named
+from hip_jax.interfaces.brax_interface import brax_training_compat
 
 DEFAULT_RUNS = ("halfcheetah,halfcheetah_target_velocity_pair_inter,"
                 "halfcheetah_target_velocity_pair_inter:task")
@@ -187,7 +187,7 @@ def train_run(name: str, task_in_obs: bool, seed: int, args, folder: Path) -> No
     """One SAC run; its evaluations go to ``folder/seed<seed>.jsonl`` as they come."""
     from brax.training.agents.sac import train as sac
 
-    env = envs.brax_env(name, task_in_obs=task_in_obs, episode_length=args.episode_length)
+    env = interfaces.brax_env(name, task_in_obs=task_in_obs, episode_length=args.episode_length)
     levels = task_levels(env.native)
     path = folder / f"seed{seed}.jsonl"
     path.write_text("")
@@ -202,7 +202,7 @@ def train_run(name: str, task_in_obs: bool, seed: int, args, folder: Path) -> No
         print(f"[{folder.name} seed {seed}] {step:>8d} env steps  eval {rec['eval_return']:8.1f}"
               f"{extra}  ({rec['wall_s']:.0f} s)", flush=True)
 
-    with brax_training_compat():  # brax 0.14.2 on JAX 0.10 (hip_jax.envs.brax_interface)
+    with brax_training_compat():  # brax 0.14.2 on JAX 0.10 (hip_jax.interfaces.brax_interface)
         sac.train(environment=env, eval_env=task_metrics_env(env, levels),
                   num_timesteps=args.env_steps, episode_length=env.episode_length,
                   action_repeat=1, num_envs=args.num_envs, num_eval_envs=args.eval_envs,

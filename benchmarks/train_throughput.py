@@ -52,8 +52,8 @@ from _common import commit, compile_all
 import hip_jax
 from hip_jax import experiments
 from hip_jax.model.update import update_step
+from hip_jax.runs.runner import seed_keys
 from hip_jax.training import replay
-from hip_jax.training.runner import seed_keys
 from hip_jax.training.trainer import Trainer
 
 BUILTIN = {

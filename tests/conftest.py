@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 import hip_jax
+from hip_jax import run_folder
 from hip_jax.config import AgentConfig
-from hip_jax.training import replay, run_folder
+from hip_jax.training import replay
 
 hip_jax.enable_compilation_cache()
 
@@ -95,7 +96,7 @@ def random_batch(key, b=TINY.batch_size, length=TINY.seq_len, n=TINY.context_siz
         ctx_next_obs=nrm(ks[7], (b, n, OBS)), ctx_mask=jnp.ones((b, n)).at[0, :3].set(0.0))
 
 
-def behaviour_setup(n: int = 12):
+def behavior_setup(n: int = 12):
     """The behaviour tests' tiny HiP-Dreamer (obs 5, action 2), its fresh state and ``n``
     random imagination starts with a random ``l``: ``(cfg, agent, state, start, task)``."""
     from hip_jax.model.agent import Agent

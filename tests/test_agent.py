@@ -211,7 +211,7 @@ def test_a_five_step_episode_feeds_no_padded_row_to_any_loss():
         post = post.replace(stoch=jnp.where(sel, garbage, post.stoch),
                             deter=jnp.where(sel, 1.0 + post.deter, post.deter))
         post = jax.tree_util.tree_map(jax.lax.stop_gradient, post)
-        new, metrics = update.behaviour_step(agent, state, state.wm_params, post,
+        new, metrics = update.behavior_step(agent, state, state.wm_params, post,
                                             jax.lax.stop_gradient(task), key, batch.mask)
         return (wm_loss, metrics["actor_loss"], metrics["value_loss"],
                 new.actor_params, new.critic_params)

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import behaviour_setup
+from conftest import behavior_setup
 
 from hip_jax.config import AgentConfig
 from hip_jax.model import behavior, losses
@@ -41,7 +41,7 @@ def test_lambda_returns_match_a_python_loop():
 
 @pytest.fixture(scope="module")
 def actor_setup():
-    cfg, agent, state, start, task = behaviour_setup()
+    cfg, agent, state, start, task = behavior_setup()
 
     def loss(actor_p, wm_p, target_p, start, task):
         return losses.actor_loss(actor_p, wm_p, target_p, start, task, jax.random.PRNGKey(2),

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import behaviour_setup
+from conftest import behavior_setup
 
 from hip_jax import experiments
 from hip_jax.config import BEHAVIORS, AgentConfig
@@ -91,7 +91,7 @@ def test_return_normalisation_matches_numpy():
 
 @pytest.fixture(scope="module")
 def setup():
-    return behaviour_setup()
+    return behavior_setup()
 
 
 def _actor_grads(setup, **options):

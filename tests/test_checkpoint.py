@@ -1,4 +1,4 @@
-"""hip_jax.training.checkpoint: bit-exact round trips, pruning, survival of a process killed
+"""hip_jax.runs.checkpoint: bit-exact round trips, pruning, survival of a process killed
 mid-save, and damaged checkpoints (a truncated file, a missing item, overwritten bytes) detected
 and skipped for the one before."""
 
@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hip_jax.training.checkpoint import (
+from hip_jax.runs.checkpoint import (
     CheckpointCorruptError,
     Checkpointer,
     CorruptCheckpointWarning,
@@ -182,7 +182,7 @@ _CHILD = textwrap.dedent(
     """
     import sys
     import jax, jax.numpy as jnp, numpy as np
-    from hip_jax.training.checkpoint import Checkpointer
+    from hip_jax.runs.checkpoint import Checkpointer
 
     def make(step):
         rng = np.random.default_rng(step)  # incompressible, so writing takes a while

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from hip_jax import experiments, run, sweep
 from hip_jax.config import AgentConfig, EnvConfig, TrainConfig
-from hip_jax.training import run_lock, runner
+from hip_jax.runs import run_lock, runner
 
 EXP = "pendulum_2"
 

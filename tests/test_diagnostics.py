@@ -25,6 +25,7 @@ import pytest
 
 from hip_jax import experiments
 from hip_jax.report import latents
+from hip_jax.runs.runner import Run
 from hip_jax.training.diagnostics import (
     change_metrics,
     change_steps,
@@ -33,7 +34,6 @@ from hip_jax.training.diagnostics import (
     linear_r2,
     solve_spd,
 )
-from hip_jax.training.runner import Run
 from hip_jax.training.trainer import Trainer
 
 EXP = "pendulum_2"

@@ -1,5 +1,5 @@
-"""The Brax interface (``hip_jax.envs.brax_env``): a ``brax.envs.Env`` for every name, and under
-Brax's own training wrapper, jitted, the native batched environment's episodes.
+"""The Brax interface (``hip_jax.interfaces.brax_env``): a ``brax.envs.Env`` for every name, and
+under Brax's own training wrapper, jitted, the native batched environment's episodes.
 
 One configuration compiles (4 programs): the pair entry (target 0 or 2 m/s) with an ``intra``
 schedule of period 3 and 5-step episodes, so that 8 steps cross a task change within the
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from brax.envs.wrappers import training
 
-from hip_jax import envs, experiments
-from hip_jax.envs import named
-from hip_jax.envs.brax_interface import BraxEnv
+from hip_jax import envs, experiments, interfaces
+from hip_jax.interfaces import named
+from hip_jax.interfaces.brax_interface import BraxEnv
 
 PAIR = "halfcheetah_target_velocity_pair_inter"
 N, T, STEPS = 4, 5, 8
@@ -24,7 +24,7 @@ N, T, STEPS = 4, 5, 8
 
 @pytest.fixture(scope="module")
 def pair():
-    return envs.brax_env(PAIR, task_in_obs=True, schedule="intra", period=3, episode_length=T)
+    return interfaces.brax_env(PAIR, task_in_obs=True, schedule="intra", period=3, episode_length=T)
 
 
 def test_every_name_is_a_brax_env_of_the_native_sizes():
@@ -35,12 +35,12 @@ def test_every_name_is_a_brax_env_of_the_native_sizes():
         seen.setdefault(named.config(name), name)
     assert len(seen) > 50
     for name in seen.values():
-        env = envs.brax_env(name, task_in_obs=True)
+        env = interfaces.brax_env(name, task_in_obs=True)
         assert isinstance(env, brax.envs.Env) and env.backend == "mjx"
         assert env.observation_size == env.native.observation_size + env.native.task_size
         assert env.action_size == env.native.action_size
         assert env.episode_length == 1000
-    plain = envs.brax_env("cheetah_4")
+    plain = interfaces.brax_env("cheetah_4")
     assert plain.observation_size == plain.native.observation_size and plain.task_size == 4
 
 

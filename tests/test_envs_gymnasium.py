@@ -1,5 +1,5 @@
-"""The Gymnasium interface (``hip_jax.envs.gymnasium_vector_env``, ``gymnasium_env``): NumPy in
-and out, Gymnasium 1.x's next-step autoreset, ``check_env``, and the native environment's
+"""The Gymnasium interface (``hip_jax.interfaces.gymnasium_vector_env``, ``gymnasium_env``):
+NumPy in and out, Gymnasium 1.x's next-step autoreset, ``check_env``, and the native environment's
 numbers for the same seeds and actions.
 
 The pair entry (target 0 or 2 m/s) with 5-step episodes; 4 compiled programs (each
@@ -17,7 +17,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
-from hip_jax import envs
+from hip_jax import envs, interfaces
 
 PAIR = "halfcheetah_target_velocity_pair_inter"
 N, T = 4, 5
@@ -28,7 +28,7 @@ def test_vector_env_is_the_native_batched_env_with_next_step_autoreset():
     tasks are those of ``hip_jax.envs.wrap`` (auto-reset), with Gymnasium's extra call per
     episode end: it returns the new episode's first observation, reward 0, both flags False,
     and ignores its action."""
-    vec = envs.gymnasium_vector_env(PAIR, N, episode_length=T)
+    vec = interfaces.gymnasium_vector_env(PAIR, N, episode_length=T)
     assert isinstance(vec, gym.vector.VectorEnv)
     assert vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     assert vec.single_observation_space.shape == (17,) and vec.action_space.shape == (N, 6)
@@ -64,7 +64,7 @@ def test_vector_env_is_the_native_batched_env_with_next_step_autoreset():
 
 
 def test_single_env_passes_check_env_and_is_the_native_env():
-    env = envs.gymnasium_env(PAIR, task_in_obs=True, episode_length=T)
+    env = interfaces.gymnasium_env(PAIR, task_in_obs=True, episode_length=T)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env)

@@ -1,12 +1,12 @@
-"""Environments by name for outside code (``hip_jax.envs.named``): every name resolves, Python
-values and the command line's text give the same environment, bad overrides raise the command
+"""Environments by name for outside code (``hip_jax.interfaces.named``): every name resolves,
+Python values and the command line's text give the same environment, bad overrides raise the command
 line's messages. Nothing here compiles."""
 
 import pytest
 
-from hip_jax import envs, experiments, run
+from hip_jax import envs, experiments, interfaces, run
 from hip_jax.config import EnvConfig
-from hip_jax.envs import named
+from hip_jax.interfaces import named
 
 PAIR = "halfcheetah_target_velocity_pair_inter"
 
@@ -25,9 +25,12 @@ def test_every_environment_and_experiment_name_resolves():
     assert (env.name, env.perturbations, env.schedule, env.levels) == (
         "halfcheetah", ("target_velocity",), "inter", 2)
     assert env.ranges == (("target_velocity", (0.0, 2.0)),) and episode_length == 500
-    assert named.make_options(env, episode_length) == dict(
+    assert envs.registry.options(env) == dict(
         target_velocity=(0.0, 2.0), perturbations=("target_velocity",), schedule="inter",
-        period=200, levels=2, episode_length=500)
+        period=200, levels=2)
+    # the one constructor from a config, the trainer's too
+    assert envs.from_config(env, episode_length).episode_length == 500
+    assert envs.from_config(env).episode_length == 1000
 
 
 def test_python_values_and_command_line_text_are_the_same_overrides():
@@ -72,8 +75,8 @@ def test_options_that_are_not_the_environments_are_refused():
         named.config(PAIR, model_lr=1e-3)
     with pytest.raises(ValueError, match="unknown environment or experiment 'nope'"):
         named.config("nope")
-    for build in (envs.brax_env, envs.gymnasium_env):  # the interfaces pass them through
+    for build in (interfaces.brax_env, interfaces.gymnasium_env):  # they pass them through
         with pytest.raises(ValueError, match="unknown config field 'bogus'"):
             build(PAIR, bogus=1)
     with pytest.raises(ValueError, match="num_envs=0 is invalid"):
-        envs.gymnasium_vector_env(PAIR, 0)
+        interfaces.gymnasium_vector_env(PAIR, 0)

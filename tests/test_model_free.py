@@ -1,4 +1,4 @@
-"""``benchmarks/model_free.py`` (Brax's SAC through ``hip_jax.envs.brax_env``): its runs, task
+"""``benchmarks/model_free.py`` (Brax's SAC through ``hip_jax.interfaces.brax_env``): its runs, task
 levels, records, table and plot without training; a tiny SAC run only on demand.
 
 The tiny run is skipped unless ``HIP_JAX_MODEL_FREE_SMOKE=1``: compiling Brax's SAC programs
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hip_jax.envs import named
+from hip_jax.interfaces import named
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 PAIR = "halfcheetah_target_velocity_pair_inter"

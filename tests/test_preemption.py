@@ -1,4 +1,4 @@
-"""hip_jax.training.preemption: the first SIGTERM/SIGINT asks the run to stop (one line on
+"""hip_jax.runs.preemption: the first SIGTERM/SIGINT asks the run to stop (one line on
 stderr), a second ends the process at once, the previous handlers come back, several processes
 agree on the signal; and the commands' exit codes for a preempted run. Nothing compiles (the
 runner's own stop at a chunk boundary is tested end to end in test_runner.py)."""
@@ -18,8 +18,8 @@ import pytest
 
 from hip_jax import run as run_command
 from hip_jax import sweep
-from hip_jax.training import preemption, runner
-from hip_jax.training.preemption import Preempted
+from hip_jax.runs import preemption, runner
+from hip_jax.runs.preemption import Preempted
 
 
 def _wait(stop, timeout=10.0):
@@ -61,7 +61,7 @@ def test_no_handlers_outside_the_main_thread():
 
 _CHILD = textwrap.dedent("""
     import sys, time
-    from hip_jax.training import preemption
+    from hip_jax.runs import preemption
     with preemption.catch_signals() as stop:
         print("ready", flush=True)
         time.sleep(120)  # a long call: the second signal must not wait for it

@@ -165,7 +165,7 @@ def test_bad_arguments_raise_value_error(buffer):
 
 
 def test_a_grown_buffer_is_the_buffer_of_the_larger_capacity(buffer):
-    """An extended run's replay (hip_jax.training.extension): growing a buffer that never
+    """An extended run's replay (hip_jax.runs.extension): growing a buffer that never
     wrapped gives, leaf for leaf, the buffer that had the larger capacity from the start, so
     every sample is the same; the same holds under a leading (seed) axis."""
     direct = fill([[12, 3, 20], [5, 30]], capacity=100)

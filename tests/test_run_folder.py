@@ -1,4 +1,4 @@
-"""hip_jax.training.run_folder: metrics.jsonl survives a process killed mid-write (the partial
+"""hip_jax.run_folder: metrics.jsonl survives a process killed mid-write (the partial
 last line is dropped on resume, no record twice) and is rewritten atomically."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import os
 
 import pytest
 
-from hip_jax import experiments
-from hip_jax.training import extension, run_folder
+from hip_jax import experiments, run_folder
+from hip_jax.runs import extension
 
 
 def _records(epochs):

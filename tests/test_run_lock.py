@@ -1,4 +1,4 @@
-"""hip_jax.training.run_lock: one writer per run folder; a lock of a process that is gone (this
+"""hip_jax.runs.run_lock: one writer per run folder; a lock of a process that is gone (this
 host: pid dead or reused; another host: heartbeat too old) is taken over with a warning. Host-side
 only, nothing compiles."""
 
@@ -13,8 +13,8 @@ import time
 
 import pytest
 
-from hip_jax.training import run_lock
-from hip_jax.training.run_lock import LOCK, RunLockedError, StaleLockWarning
+from hip_jax.runs import run_lock
+from hip_jax.runs.run_lock import LOCK, RunLockedError, StaleLockWarning
 
 
 def _write_lock(folder, **fields):
@@ -101,7 +101,7 @@ def test_with_several_processes_process_0_holds_the_lock_and_the_others_follow_i
 
     import jax
 
-    from hip_jax.training import runner
+    from hip_jax.runs import runner
 
     held = run_lock.acquire(tmp_path)  # process 0's lock (here: this process)
     run = types.SimpleNamespace(run_dir=tmp_path)

@@ -1,4 +1,4 @@
-"""The host loop (hip_jax.training.runner) end to end, on the ``tiny`` preset: runs of every
+"""The host loop (hip_jax.runs.runner) end to end, on the ``tiny`` preset: runs of every
 agent, logs, determinism, resume, extension to a larger budget, the run folder's checks,
 non-finite stops, sweeps, a killed run, a run stopped by SIGTERM, a full disk and damaged
 checkpoints.
@@ -27,9 +27,9 @@ import pytest
 
 from hip_jax import experiments
 from hip_jax import run as run_command
-from hip_jax.training.run_folder import read_metrics
-from hip_jax.training.run_log import episode_spread_metrics
-from hip_jax.training.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys
+from hip_jax.run_folder import read_metrics
+from hip_jax.runs.run_log import episode_spread_metrics
+from hip_jax.runs.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys
 from hip_jax.training.trainer import Trainer
 
 EXP = "pendulum_2"
@@ -135,7 +135,7 @@ def test_resume_gives_the_uninterrupted_metrics(runs, tmp_path):
     run = Run(config, SEEDS, tmp_path, progress=False)
     result = run.execute()
     assert result == runs["hip"][1]
-    from hip_jax.training.checkpoint import Checkpointer
+    from hip_jax.runs.checkpoint import Checkpointer
 
     meta = Checkpointer(tmp_path / "checkpoints", read_only=True)
     _, metadata = meta.restore(like=jax.eval_shape(jax.vmap(run.trainer.init),
@@ -187,7 +187,7 @@ def test_run_folder_of_the_old_format_is_refused(runs, tmp_path, capsys):
 
 def test_extend_gives_the_metrics_of_the_larger_budget_from_the_start(runs, tmp_path):
     """``--extend``: a finished run of 480 env steps (its last chunk cut short by the budget)
-    continued to 800 logs exactly what a run of 800 from the start logs (hip_jax.training.
+    continued to 800 logs exactly what a run of 800 from the start logs (hip_jax.runs.
     extension): the short chunk's checkpoint is set aside, the replay grows."""
     folder, _, config = runs["hip"]
     longer = experiments.apply_overrides(config, ["train.env_steps=800"])
@@ -324,7 +324,7 @@ def _steps(folder):
 # the boundary of chunk 1 however the machine's load delays the signal.
 HOLD_FIRST_CHUNK = textwrap.dedent("""
     import runpy, sys, time
-    from hip_jax.training import preemption, runner
+    from hip_jax.runs import preemption, runner
     log = runner.log_chunk
     def held(c, *args):
         log(c, *args)
@@ -374,8 +374,8 @@ def test_a_full_disk_and_a_damaged_checkpoint_leave_a_resumable_run(runs, tmp_pa
     the checkpoints and metrics before intact. Then the latest checkpoint (chunk 2) is damaged:
     the rerun warns, sets it aside, resumes from chunk 1, and ends with the uninterrupted
     metrics."""
-    from hip_jax.training import run_folder
-    from hip_jax.training.checkpoint import Checkpointer, CorruptCheckpointWarning
+    from hip_jax import run_folder
+    from hip_jax.runs.checkpoint import Checkpointer, CorruptCheckpointWarning
 
     folder, result, _ = runs["hip"]
     args = ["--exp", EXP, "--agent", "hip", "--seeds", str(SEEDS), "--preset", "tiny", "--out",

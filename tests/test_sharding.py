@@ -16,15 +16,15 @@ import subprocess
 import sys
 import textwrap
 
-from hip_jax.training import run_folder
+from hip_jax import run_folder
 
 SCRIPT = textwrap.dedent("""
     import json, sys
     import jax
     import hip_jax
     from hip_jax import experiments
-    from hip_jax.training import run_folder
-    from hip_jax.training.runner import Run
+    from hip_jax import run_folder
+    from hip_jax.runs.runner import Run
     hip_jax.enable_compilation_cache()
     assert len(jax.devices()) == 4, jax.devices()
     config = experiments.build("pendulum_2", "hip", "tiny", ["train.env_steps=240"])
@@ -44,7 +44,7 @@ SCRIPT = textwrap.dedent("""
 # barrier in front of each gather.
 LATE = textwrap.dedent("""
     import runpy, sys, time
-    from hip_jax.training import runner
+    from hip_jax.runs import runner
     gather = runner._to_host
     calls = []
     def late(tree, name="gather"):

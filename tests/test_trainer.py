@@ -5,7 +5,7 @@ import jax
 import pytest
 
 from hip_jax import experiments
-from hip_jax.training.runner import seed_keys
+from hip_jax.runs.runner import seed_keys
 from hip_jax.training.trainer import Trainer
 
 

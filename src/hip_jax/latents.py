@@ -4,7 +4,7 @@ panels of the latent task and state spaces of finished runs (paper, Appendix C.6
 code 2.
 
 ``--record`` first writes each RUN_DIR's ``latents.npz`` from its newest usable checkpoint, as a
-finished run does at its end (:meth:`hip_jax.training.runner.Run.record_latents`): the panels
+finished run does at its end (:meth:`hip_jax.runs.runner.Run.record_latents`): the panels
 of a run stopped before its budget, as it was at that checkpoint.
 """
 
@@ -39,8 +39,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                              "stopped before its end)")
     args = parser.parse_args(argv)
     if args.record:
-        from hip_jax.training.run_folder import RunFolderError
-        from hip_jax.training.runner import Run
+        from hip_jax.run_folder import RunFolderError
+        from hip_jax.runs.runner import Run
 
         for run_dir in args.run_dirs:
             try:

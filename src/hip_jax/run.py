@@ -118,7 +118,7 @@ def main(argv=None) -> int:
         devices = select_devices(args.devices)
         out = Path(args.out or Path("runs") / args.exp / f"{args.agent}-{args.preset}")
         import hip_jax
-        from hip_jax.training.runner import Run
+        from hip_jax.runs.runner import Run
 
         hip_jax.enable_compilation_cache()
         run = Run(config, args.seeds, out, offset=args.seed_offset, devices=devices,
@@ -139,7 +139,7 @@ def execute(run) -> dict | int:
     """``run.execute()``'s result, or the command's exit code of a run that stopped early (the
     module docstring lists them), its message printed on stderr; a run folder that cannot be
     used exits here with code 2 (:func:`fail`)."""
-    from hip_jax.training.runner import NonFiniteError, Preempted, RunFolderError, RunWriteError
+    from hip_jax.runs.runner import NonFiniteError, Preempted, RunFolderError, RunWriteError
 
     try:
         return run.execute()

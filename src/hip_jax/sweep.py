@@ -3,7 +3,7 @@
     python -m hip_jax.sweep --exp hopper_mass_intra --agents hip,vanilla,oracle --seeds 10
     python -m hip_jax.sweep --exp cheetah_4 --seeds 10 --devices all      # seeds over all GPUs
 
-Each agent runs its seeds vmapped in one compiled program (:mod:`hip_jax.training.runner`), into
+Each agent runs its seeds vmapped in one compiled program (:mod:`hip_jax.runs.runner`), into
 ``OUT/<agent>/`` (one ``seed_<k>/`` per seed). Then ``OUT/summary.csv``, ``OUT/curves.png``
 (evaluation return against environment steps: interquartile mean over seeds with a 95%
 stratified-bootstrap band) and ``OUT/final_table.md`` (IQM, mean, median with 95% CIs) are
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         devices = select_devices(args.devices)
         out = Path(args.out or Path("sweeps") / f"{args.exp}-{args.preset}")
         import hip_jax
-        from hip_jax.training.runner import Run
+        from hip_jax.runs.runner import Run
 
         hip_jax.enable_compilation_cache()
         runs = {a: Run(c, args.seeds, out / a, devices=devices, progress=not args.no_progress,
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
     except ValueError as err:
         fail(str(err))
     from hip_jax.report.plots import make_report
-    from hip_jax.training import preemption
+    from hip_jax.runs import preemption
 
     failed = []
     with preemption.catch_signals() as stop:  # one set of handlers for every run of the sweep

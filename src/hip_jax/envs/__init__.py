@@ -2,45 +2,17 @@
 
 ``make(name, perturbations=(), schedule="none", period=200, **ranges)`` builds one environment
 (see :mod:`hip_jax.envs.registry`); ``names()`` lists the names it accepts; ``wrap`` batches an
-environment with action repeat and auto-reset (:mod:`hip_jax.envs.wrappers`).
-
-For code outside hip_jax: ``brax_env(name, **overrides)`` (a ``brax.envs.Env``),
-``gymnasium_vector_env(name, num_envs, **overrides)`` (a ``gymnasium.vector.VectorEnv``) and
-``gymnasium_env(name, **overrides)`` (a ``gymnasium.Env``) take an environment or experiment name
-and the command line's overrides (:mod:`hip_jax.envs.named`). Brax and Gymnasium are imported when
-one of them is first called, not with this package.
+environment with action repeat and auto-reset (:mod:`hip_jax.envs.wrappers`);
+``from_config(env_config, episode_length)`` is the one constructor from a config (the trainer's
+and the interfaces'). For code outside hip_jax, :mod:`hip_jax.interfaces` gives these
+environments as Brax and Gymnasium environments, by environment or experiment name.
 """
 
 from hip_jax.envs import _mjx  # noqa: F401  (first: MJX without Warp's import messages)
 from hip_jax.envs.base import Env, State
 from hip_jax.envs.perturbations import DEFAULT_RANGES, FAMILIES, SCHEDULES
-from hip_jax.envs.registry import make, names
+from hip_jax.envs.registry import from_config, make, names
 from hip_jax.envs.wrappers import BatchedEnv, wrap
-
-
-def brax_env(name: str, *, task_in_obs: bool = False, **overrides):
-    """``name`` as a ``brax.envs.Env`` (:func:`hip_jax.envs.brax_interface.brax_env`)."""
-    from hip_jax.envs import brax_interface
-
-    return brax_interface.brax_env(name, task_in_obs=task_in_obs, **overrides)
-
-
-def gymnasium_vector_env(name: str, num_envs: int, *, task_in_obs: bool = False,
-                         **overrides):
-    """``num_envs`` copies of ``name`` as one ``gymnasium.vector.VectorEnv``
-    (:func:`hip_jax.envs.gymnasium_interface.gymnasium_vector_env`)."""
-    from hip_jax.envs import gymnasium_interface
-
-    return gymnasium_interface.gymnasium_vector_env(name, num_envs, task_in_obs=task_in_obs,
-                                                    **overrides)
-
-
-def gymnasium_env(name: str, *, task_in_obs: bool = False, **overrides):
-    """``name`` as a ``gymnasium.Env`` (:func:`hip_jax.envs.gymnasium_interface.gymnasium_env`)."""
-    from hip_jax.envs import gymnasium_interface
-
-    return gymnasium_interface.gymnasium_env(name, task_in_obs=task_in_obs, **overrides)
-
 
 __all__ = [
     "DEFAULT_RANGES",
@@ -49,9 +21,7 @@ __all__ = [
     "BatchedEnv",
     "Env",
     "State",
-    "brax_env",
-    "gymnasium_env",
-    "gymnasium_vector_env",
+    "from_config",
     "make",
     "names",
     "wrap",

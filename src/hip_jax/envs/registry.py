@@ -1,12 +1,14 @@
 """``make`` and ``names``: every environment hip_jax provides, by name.
 
 Locomotion robots (:mod:`hip_jax.envs.locomotion`, Gymnasium v5) and the DeepMind Control
-Suite (:mod:`hip_jax.envs.dmc`) are the two families of names.
+Suite (:mod:`hip_jax.envs.dmc`) are the two families of names. :func:`from_config` builds the
+environment of an :class:`~hip_jax.config.EnvConfig`: the one constructor from a config, which
+the trainer and the outside interfaces (:mod:`hip_jax.interfaces.named`) share.
 """
 
 from __future__ import annotations
 
-from hip_jax.config import DEFAULT_PERIOD
+from hip_jax.config import DEFAULT_PERIOD, EnvConfig, TrainConfig
 from hip_jax.envs import dmc, locomotion
 
 
@@ -56,3 +58,31 @@ def make(name: str, perturbations=(), schedule: str = "none", period: int = DEFA
             kwargs["period"] = period
         return dmc.make(name, **kwargs)
     raise ValueError(f"unknown environment {name!r}; allowed: {names()}")
+
+
+def options(env: EnvConfig) -> dict:
+    """The keywords of :func:`make` for ``env``: its ranges, and its families, schedule, period,
+    levels and solver options where they differ from the defaults."""
+    kwargs = dict(env.ranges)
+    if env.perturbations or env.schedule != "none":
+        kwargs.update(perturbations=env.perturbations, schedule=env.schedule, period=env.period)
+    for field, default in (("solver_iterations", 0), ("ls_iterations", 0), ("eulerdamp", True),
+                           ("levels", 0)):
+        if getattr(env, field) != default:
+            kwargs[field] = getattr(env, field)
+    return kwargs
+
+
+def from_config(env: EnvConfig, episode_length: int = 0):
+    """The environment of ``env``, with episodes of ``episode_length`` environment steps (0: the
+    environment's own, 1,000; ``TrainConfig.episode_length``, checked as
+    ``TrainConfig.episode_env_steps`` checks it). Bad values raise the ``ValueError`` that
+    names the field, before anything compiles."""
+    if env.name not in names():  # the message names the field, as the config's do
+        raise ValueError(f"EnvConfig.name={env.name!r} is invalid: allowed one of {names()}")
+    kwargs = options(env)
+    own = dmc.EPISODE_LENGTH if env.name in dmc.names() else locomotion.EPISODE_LENGTH
+    episode = TrainConfig(episode_length=episode_length).episode_env_steps(own)
+    if episode != own:
+        kwargs["episode_length"] = episode
+    return make(env.name, **kwargs)

@@ -37,7 +37,7 @@ from hip_jax.model.rssm import WorldModel, feature_size
 from hip_jax.model.task_inference import sample_task
 
 if TYPE_CHECKING:  # the model reads replay's batches; replay knows nothing of the model
-    from hip_jax.training.replay import Batch
+    from hip_jax.model.data import Batch
 
 
 @struct.dataclass

@@ -27,7 +27,7 @@ from hip_jax.model.rssm import Imagined, RSSMState, WorldModel, features, imagin
 
 if TYPE_CHECKING:
     from hip_jax.model.agent import Agent
-    from hip_jax.training.replay import Batch
+    from hip_jax.model.data import Batch
 
 sg = jax.lax.stop_gradient
 

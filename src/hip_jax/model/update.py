@@ -2,7 +2,7 @@
 
 :func:`update_step`: one world-model step on the negative ELBO (set encoder included,
 :func:`hip_jax.model.losses.world_model_loss`), then one behaviour step from the B * L
-posterior states of that batch (:func:`behaviour_step`), each weighted by the batch's mask so
+posterior states of that batch (:func:`behavior_step`), each weighted by the batch's mask so
 that no padded row (past the end of a short episode) starts an imagined rollout that counts
 (stop-gradient into the world model; imagination uses the world-model parameters the
 posteriors came from, as Dreamer v1 does), then the target critic update. Jit- and vmap-able
@@ -23,7 +23,7 @@ from hip_jax.model.networks import global_norm
 from hip_jax.model.rssm import RSSMState
 
 if TYPE_CHECKING:
-    from hip_jax.training.replay import Batch
+    from hip_jax.model.data import Batch
 
 
 def model_step(agent: Agent, state: AgentState, batch: Batch, key: jax.Array):
@@ -37,7 +37,7 @@ def model_step(agent: Agent, state: AgentState, batch: Batch, key: jax.Array):
     return state.replace(wm_params=wm_params, wm_opt=wm_opt), (post, task), metrics
 
 
-def behaviour_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
+def behavior_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
                    task: jax.Array | None, key: jax.Array, mask: jax.Array | None = None):
     """One actor and one critic step imagined from every posterior state, target update.
 
@@ -73,18 +73,18 @@ def behaviour_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
 
 def update_step(agent: Agent, state: AgentState, batch: Batch, key: jax.Array):
     """One training update (Algorithm 1, lines 5-21): ``(state, metrics)``."""
-    model_key, behaviour_key = jax.random.split(key)
+    model_key, behavior_key = jax.random.split(key)
     old_wm = state.wm_params
     state, (post, task), m_metrics = model_step(agent, state, batch, model_key)
     post = jax.tree_util.tree_map(jax.lax.stop_gradient, post)
     task = None if task is None else jax.lax.stop_gradient(task)
-    state, b_metrics = behaviour_step(agent, state, old_wm, post, task, behaviour_key,
+    state, b_metrics = behavior_step(agent, state, old_wm, post, task, behavior_key,
                                       batch.mask)
     metrics = {k: jnp.asarray(v, jnp.float32) for k, v in {**m_metrics, **b_metrics}.items()}
     return state, metrics
 
 
-def behaviour_diagnostics(agent: Agent, state: AgentState, batch: Batch, key: jax.Array) -> dict:
+def behavior_diagnostics(agent: Agent, state: AgentState, batch: Batch, key: jax.Array) -> dict:
     """The saturated-pose diagnostics of the actor (NOTES.md, "The saturated-pose trap") on one
     batch, without updating anything: :func:`hip_jax.model.losses.action_gradients` from the batch's
     posterior states (the gradient of the returns with respect to the imagined actions, its

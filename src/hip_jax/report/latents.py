@@ -12,7 +12,7 @@ Dreamers.
 - :func:`plot_latents`: one scatter plot coloured by label, written to a PNG.
 - :func:`latent_space_figure`: the appendix-C.6 row of panels from arrays of ``h``, ``s``, ``l``.
 - :func:`save_latents`, :func:`load_latents`: the file ``RUN_DIR/latents.npz`` that a run
-  writes at its end (:meth:`hip_jax.training.runner.Run.execute`, through
+  writes at its end (:meth:`hip_jax.runs.runner.Run.execute`, through
   :meth:`hip_jax.training.trainer.Trainer.record_latents`): ``eval_episodes`` evaluation
   episodes of the trained agent, for every seed, one row per valid step (see :func:`save_latents`).
 - ``python -m hip_jax.latents RUN_DIR [OTHER_RUN_DIR ...] [--seed K] [--out PNG]``

@@ -42,8 +42,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
+from hip_jax import run_folder
 from hip_jax.report import analysis
-from hip_jax.training import run_folder
 
 __all__ = [
     "AgentRuns",
@@ -77,7 +77,7 @@ SUMMARY_COLUMNS = (
 )
 # metrics of the final evaluation that the summary reports (column final_<key>)
 FINAL_KEYS = ("eval_return_still", "task_r2", "eval_reward_mse", "eval_action_abs")
-# the per-level metrics of the evaluation (hip_jax.training.runner.task_level_metrics)
+# the per-level metrics of the evaluation (hip_jax.runs.runner.task_level_metrics)
 LEVEL_KEYS = ("eval_return", "eval_return_still", "eval_action_abs")
 _LEVEL = re.compile(r"^eval_return\[(.+)\]$")
 
@@ -92,7 +92,7 @@ class AgentRuns:
 
 
 def read_metrics(path: str | os.PathLike) -> list[dict]:
-    """The records of one ``metrics.jsonl`` (:func:`hip_jax.training.run_folder.read_metrics`:
+    """The records of one ``metrics.jsonl`` (:func:`hip_jax.run_folder.read_metrics`:
     a half-written last line is skipped, a malformed line elsewhere skipped with a warning)
     that have a numeric ``env_steps``."""
     return [r for r in run_folder.read_metrics(path) if _number(r.get("env_steps")) is not None]

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from hip_jax.checks import check_int
-from hip_jax.context import Context
+from hip_jax.model.data import Batch
 
 
 @struct.dataclass
@@ -82,36 +82,6 @@ class Buffer:
     @property
     def capacity(self) -> int:
         return self.row.shape[-1]
-
-
-@struct.dataclass
-class Batch:
-    """B sequences of L rows and, for each, the N context transitions before its start.
-
-    ``mask[b, l]`` is 1.0 for rows inside the sequence's episode. The context is ordered
-    oldest..newest; its newest transition is the one that arrives at the sequence's first
-    observation, ``(obs[k-1], action[k], reward[k], obs[k])`` for a start at row k: at acting
-    time, too, the FIFO holds the transition into the current observation when ``l`` is inferred
-    (the paper's C_l = {t = k-N..k-1} in its indexing (o_t, a_t, r_t, o_{t+1})). Missing
-    transitions (before the episode start, or overwritten) have ``ctx_mask`` 0 and zero values.
-    """
-
-    obs: jax.Array  # [B, L, O]
-    action: jax.Array  # [B, L, A]
-    reward: jax.Array  # [B, L]
-    terminal: jax.Array  # [B, L]
-    task: jax.Array  # [B, L, K]
-    mask: jax.Array  # [B, L]
-    ctx_obs: jax.Array  # [B, N, O]
-    ctx_action: jax.Array  # [B, N, A]
-    ctx_reward: jax.Array  # [B, N]
-    ctx_next_obs: jax.Array  # [B, N, O]
-    ctx_mask: jax.Array  # [B, N]
-
-    @property
-    def context(self) -> Context:
-        return Context(self.ctx_obs, self.ctx_action, self.ctx_reward, self.ctx_next_obs,
-                       self.ctx_mask)
 
 
 def _check_int(low: int, **values: int) -> None:
@@ -309,7 +279,7 @@ def sample(buffer: Buffer, key: jax.Array, batch: int, length: int, context: int
 
 def grow(buffer: Buffer, capacity: int) -> Buffer:
     """The same buffer with ``capacity`` rows per environment (not fewer than it has), for a run
-    extended to a larger budget (:mod:`hip_jax.training.extension`). The new rows are empty, as
+    extended to a larger budget (:mod:`hip_jax.runs.extension`). The new rows are empty, as
     :func:`init` makes them, after the old ones. Any leading batch axes (seeds) are kept.
 
     Only a buffer that never wrapped can grow: its rows then keep their positions, so every

@@ -2,7 +2,7 @@
 
 :class:`Trainer` builds the environment and agent of a :class:`~hip_jax.config.Config` and
 exposes the pure pieces of the algorithm (``init``, ``epoch``, ``chunk``, ``evaluate``), each
-jit- and vmap-able over seeds; the host loop (:mod:`hip_jax.training.runner`) drives them chunk
+jit- and vmap-able over seeds; the host loop (:mod:`hip_jax.runs.runner`) drives them chunk
 by chunk. Budget and train ratio are counted in
 environment steps, as Dreamer v1 counts them:
 
@@ -48,7 +48,7 @@ from hip_jax.envs.wrappers import BatchedEnv
 from hip_jax.model import policy
 from hip_jax.model.agent import Agent, AgentState
 from hip_jax.model.policy import PolicyState
-from hip_jax.model.update import behaviour_diagnostics, update_step
+from hip_jax.model.update import behavior_diagnostics, update_step
 from hip_jax.pytree import all_finite
 from hip_jax.training import replay
 from hip_jax.training.diagnostics import change_metrics, evaluation_metrics
@@ -89,22 +89,7 @@ class Trainer:
     def __init__(self, config: Config):
         self.config = config
         e, t = config.env, config.train
-        options = dict(e.ranges)
-        if e.perturbations or e.schedule != "none":
-            options.update(perturbations=e.perturbations, schedule=e.schedule, period=e.period)
-        # MuJoCo solver options (hip_jax.envs.solver): only those that differ from the defaults
-        for name, default in (("solver_iterations", 0), ("ls_iterations", 0),
-                              ("eulerdamp", True), ("levels", 0)):
-            if getattr(e, name, default) != default:
-                options[name] = getattr(e, name)
-        if e.name not in envs.names():  # the message names the field, as the config's do
-            raise ValueError(f"EnvConfig.name={e.name!r} is invalid: allowed one of "
-                             f"{envs.names()}")
-        env = envs.make(e.name, **options)
-        episode = t.episode_env_steps(env.episode_length)  # validates episode_length
-        if episode != env.episode_length:
-            env = envs.make(e.name, episode_length=episode, **options)
-        self.env = env
+        self.env = env = envs.from_config(e, t.episode_length)  # validates name, episode_length
         r = e.action_repeat
         self.episode_steps = t.episode_steps(env.episode_length, r)  # evaluation episodes
         self.epoch_steps = t.epoch_agent_steps(env.episode_length, r)  # per env and epoch
@@ -332,7 +317,7 @@ class Trainer:
         diag_key, diag_sample_key = jax.random.split(jax.random.fold_in(update_key, DIAG_FOLD))
         batch = replay.sample(ts.buffer, diag_sample_key, a.batch_size, a.seq_len,
                               a.context_size)
-        metrics.update(behaviour_diagnostics(self.agent, agent_state, batch, diag_key))
+        metrics.update(behavior_diagnostics(self.agent, agent_state, batch, diag_key))
         buffer, col, stats = self.collect(agent_state, ts.buffer, ts.collector, collect_key,
                                           self.epoch_steps, "explore")
         r = cfg.env.action_repeat

@@ -5,7 +5,7 @@
     with brax_training_compat():  # Brax 0.14.2's agents on JAX 0.10 (below)
         make_policy, params, metrics = brax.training.agents.sac.train.train(env, ...)
 
-``name`` and the overrides are those of :mod:`hip_jax.envs.named` (an environment or an
+``name`` and the overrides are those of :mod:`hip_jax.interfaces.named` (an environment or an
 experiment; the command line's validation). One Brax step is one environment step (frame skip
 included): action repeat is the wrapper's (``wrap(action_repeat=)``).
 
@@ -54,7 +54,7 @@ import numpy as np
 from brax.envs.base import Env as _BraxEnv
 from brax.envs.base import State as BraxState
 
-from hip_jax.envs import named
+from hip_jax.interfaces import named
 
 _FIRST = ("first_pipeline_state", "first_obs")  # brax.envs.wrappers.training.AutoResetWrapper's
 
@@ -148,7 +148,7 @@ def brax_env(name: str, *, task_in_obs: bool = False, **overrides) -> BraxEnv:
 
     Args:
       name: an environment of ``hip_jax.envs.names()`` or an experiment of
-        ``hip_jax.experiments.names()`` (:mod:`hip_jax.envs.named`).
+        ``hip_jax.experiments.names()`` (:mod:`hip_jax.interfaces.named`).
       task_in_obs: append the oracle task vector to the observation (the model-free Oracle).
       **overrides: the command line's environment overrides (``period=100``,
         ``episode_length=500``, ``perturbations=("wind",)``; ``named.OPTIONS``).

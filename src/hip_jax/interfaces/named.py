@@ -1,5 +1,6 @@
 """An environment by name, with the command line's overrides: what the Brax and Gymnasium
-interfaces (:mod:`~hip_jax.envs.brax_interface`, :mod:`~hip_jax.envs.gymnasium_interface`) build.
+interfaces (:mod:`~hip_jax.interfaces.brax_interface`,
+:mod:`~hip_jax.interfaces.gymnasium_interface`) build.
 
     env = make("halfcheetah_target_velocity_pair_inter", episode_length=500)
     env = make("hopper", perturbations=("mass",), schedule="intra", period=100)
@@ -34,8 +35,8 @@ import jax
 import jax.numpy as jnp
 
 from hip_jax import experiments
-from hip_jax.config import Config, EnvConfig, TrainConfig
-from hip_jax.envs import dmc, locomotion, registry
+from hip_jax.config import Config, EnvConfig
+from hip_jax.envs import registry
 from hip_jax.envs.base import State
 
 OPTIONS = ("perturbations", "schedule", "period", "ranges", "levels", "solver_iterations",
@@ -93,28 +94,10 @@ def config(name: str, **overrides) -> tuple[EnvConfig, int]:
     return cfg.env, cfg.train.episode_length
 
 
-def make_options(env: EnvConfig, episode_length: int = 0) -> dict:
-    """The keywords of ``hip_jax.envs.make(env.name, ...)`` for ``env``: those the trainer passes
-    (``hip_jax.training.trainer.Trainer``), and ``episode_length`` when it is not 0 (checked, as
-    the trainer checks it, to be at most the environment's 1,000)."""
-    options = dict(env.ranges)
-    if env.perturbations or env.schedule != "none":
-        options.update(perturbations=env.perturbations, schedule=env.schedule, period=env.period)
-    for field, default in (("solver_iterations", 0), ("ls_iterations", 0), ("eulerdamp", True),
-                           ("levels", 0)):
-        if getattr(env, field) != default:
-            options[field] = getattr(env, field)
-    if episode_length:
-        own = dmc.EPISODE_LENGTH if env.name in dmc.names() else locomotion.EPISODE_LENGTH
-        TrainConfig(episode_length=episode_length).episode_env_steps(own)
-        options["episode_length"] = episode_length
-    return options
-
-
 def make(name: str, **overrides):
     """The native environment (``hip_jax.envs.base.Env``) of ``name`` with ``overrides``."""
     env, episode_length = config(name, **overrides)
-    return registry.make(env.name, **make_options(env, episode_length))
+    return registry.from_config(env, episode_length)
 
 
 def observation_size(env, task_in_obs: bool) -> int:

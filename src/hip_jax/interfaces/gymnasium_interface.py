@@ -7,7 +7,7 @@
     env = gymnasium_env("hopper", perturbations=("mass",), schedule="inter")
     obs, info = env.reset(seed=0)
 
-``name`` and the overrides are those of :mod:`hip_jax.envs.named` (an environment or an
+``name`` and the overrides are those of :mod:`hip_jax.interfaces.named` (an environment or an
 experiment; the command line's validation). One step is one environment step (frame skip
 included). Spaces: observations ``Box(-inf, inf, (observation_size,), float32)`` (with
 ``task_in_obs=True`` the oracle task vector is appended: the model-free Oracle), actions a
@@ -45,8 +45,8 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from hip_jax.checks import check_int
-from hip_jax.envs import named
 from hip_jax.envs.locomotion import LocomotionEnv
+from hip_jax.interfaces import named
 from hip_jax.pytree import tree_where
 
 
@@ -218,13 +218,13 @@ class GymnasiumVectorEnv(gym.vector.VectorEnv):
 
 def gymnasium_env(name: str, *, task_in_obs: bool = False, **overrides) -> GymnasiumEnv:
     """The environment or experiment ``name`` as a ``gymnasium.Env`` (module docstring);
-    ``overrides`` as :func:`hip_jax.envs.named.make`. Bad values raise ``ValueError``."""
+    ``overrides`` as :func:`hip_jax.interfaces.named.make`. Bad values raise ``ValueError``."""
     return GymnasiumEnv(named.make(name, **overrides), task_in_obs)
 
 
 def gymnasium_vector_env(name: str, num_envs: int, *, task_in_obs: bool = False,
                          **overrides) -> GymnasiumVectorEnv:
     """``num_envs`` copies of ``name`` as a ``gymnasium.vector.VectorEnv`` (module docstring);
-    ``overrides`` as :func:`hip_jax.envs.named.make`. Bad values raise ``ValueError``."""
+    ``overrides`` as :func:`hip_jax.interfaces.named.make`. Bad values raise ``ValueError``."""
     check_int("num_envs", num_envs)
     return GymnasiumVectorEnv(named.make(name, **overrides), num_envs, task_in_obs)

@@ -31,7 +31,7 @@ import uuid
 import warnings
 from pathlib import Path
 
-from hip_jax.training.run_folder import RunFolderError
+from hip_jax.run_folder import RunFolderError
 
 LOCK = "run.lock"
 HEARTBEAT_S = 30.0

@@ -3,7 +3,7 @@
 Schedulers (SLURM, Kubernetes, ...) preempt a job with SIGTERM and kill it with SIGKILL a grace
 period later; Ctrl-C sends SIGINT. A chunk is one jitted call and cannot be interrupted, so a
 signal only *asks* the run to stop: :func:`catch_signals` records the first SIGTERM or SIGINT,
-prints one line on stderr, and the runner (:mod:`hip_jax.training.runner`) stops after the chunk
+prints one line on stderr, and the runner (:mod:`hip_jax.runs.runner`) stops after the chunk
 in flight, saves a checkpoint of that boundary (whatever ``train.checkpoint_every`` says) and
 raises :class:`Preempted`; the commands exit with ``128 + signal`` (143 for SIGTERM, 130 for
 SIGINT), the code a shell gives a process killed by that signal.
@@ -144,7 +144,7 @@ def catch_signals(signals: tuple[int, ...] = SIGNALS) -> Iterator[StopRequest]:
 def agree(signum: int, gather: Callable | None = None) -> int:
     """The signal (0: none) on which the processes stop: this process's ``signum`` alone, or
     with several processes the largest of theirs, through ``gather`` (an allgather of a host
-    array, :func:`hip_jax.training.multihost.to_host`), so that all stop at the same chunk. A
+    array, :func:`hip_jax.runs.multihost.to_host`), so that all stop at the same chunk. A
     single process never calls ``gather``: it pays nothing."""
     import jax
 

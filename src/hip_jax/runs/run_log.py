@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hip_jax.training import run_folder
+from hip_jax import run_folder
 
 
 def first_nonfinite(epoch_metrics: dict, first_epoch: int) -> str | None:
@@ -58,7 +58,7 @@ def episode_spread_metrics(episodes: dict) -> dict[str, np.ndarray]:
     """The spread of a seed's evaluation returns over its episodes: ``eval_return_median`` and
     ``eval_return_min`` ``[S]``. The median tells a policy that lost its gait (every episode
     low) from one episode that failed (the mean drops, the median does not): issue 18 item 8,
-    where four episodes' mean could not tell them apart (results/behaviour-search, stage 5)."""
+    where four episodes' mean could not tell them apart (results/behavior-search, stage 5)."""
     returns = np.asarray(episodes["returns"], np.float64)  # [S, E]
     return {"eval_return_median": np.median(returns, axis=1),
             "eval_return_min": returns.min(axis=1)}

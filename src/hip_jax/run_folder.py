@@ -13,9 +13,9 @@ A run folder holds one agent of one experiment with its seeds vmapped in one pro
                                         ``python -m hip_jax.latents RUN_DIR``)
     RUN_DIR/done.json                   written when the last chunk is finished
     RUN_DIR/run.lock                    while a process writes the folder (its pid and host;
-                                        hip_jax.training.run_lock)
+                                        hip_jax.runs.run_lock)
 
-:mod:`hip_jax.training.runner` writes it; the runner (to resume), the reports
+:mod:`hip_jax.runs.runner` writes it; the runner (to resume), the reports
 (:mod:`hip_jax.report.plots`) and the tests read it, all through this module. Host-side
 Python only.
 """

@@ -1,6 +1,6 @@
 """The host side of a run: compile once, step the jitted trainer chunk by chunk, log, checkpoint.
 
-The run folder's layout and files are those of :mod:`hip_jax.training.run_folder`.
+The run folder's layout and files are those of :mod:`hip_jax.run_folder`.
 
 The last record of every chunk in ``metrics.jsonl`` carries the evaluation: every key the
 trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length`` and the
@@ -12,13 +12,13 @@ records of the chunk hold ``null`` for them.
 
 Running again on an existing folder resumes from its last complete checkpoint (metrics written
 after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would; a
-damaged latest checkpoint is skipped for the one before, :mod:`hip_jax.training.checkpoint`);
-with ``extend`` it goes on to a larger ``train.env_steps`` (:mod:`hip_jax.training.extension`). A
+damaged latest checkpoint is skipped for the one before, :mod:`hip_jax.runs.checkpoint`);
+with ``extend`` it goes on to a larger ``train.env_steps`` (:mod:`hip_jax.runs.extension`). A
 non-finite loss or parameter stops the run with :class:`NonFiniteError` naming the quantity, the
 seed and the epoch. Long runs: SIGTERM or SIGINT stop it at the next chunk boundary with a
-checkpoint, raising :class:`~hip_jax.training.preemption.Preempted`
-(:mod:`hip_jax.training.preemption`); one process at a time writes a run folder
-(:mod:`hip_jax.training.run_lock`); a folder that cannot be created or written is refused
+checkpoint, raising :class:`~hip_jax.runs.preemption.Preempted`
+(:mod:`hip_jax.runs.preemption`); one process at a time writes a run folder
+(:mod:`hip_jax.runs.run_lock`); a folder that cannot be created or written is refused
 before anything compiles (:class:`RunFolderError`), and a failed write (a full disk) stops the
 run with :class:`RunWriteError`, every earlier checkpoint and metric intact.
 
@@ -42,14 +42,15 @@ import numpy as np
 
 from hip_jax.checks import check_int
 from hip_jax.config import Config
-from hip_jax.training import extension, preemption, run_folder, run_lock
-from hip_jax.training.checkpoint import Checkpointer, NoUsableCheckpointError
-from hip_jax.training.multihost import barrier as _barrier
-from hip_jax.training.multihost import mesh_sharding as _mesh_sharding
-from hip_jax.training.multihost import to_host as _to_host
-from hip_jax.training.preemption import Preempted
-from hip_jax.training.run_folder import RunFolderError
-from hip_jax.training.run_log import (
+from hip_jax import run_folder
+from hip_jax.runs import extension, preemption, run_lock
+from hip_jax.runs.checkpoint import Checkpointer, NoUsableCheckpointError
+from hip_jax.runs.multihost import barrier as _barrier
+from hip_jax.runs.multihost import mesh_sharding as _mesh_sharding
+from hip_jax.runs.multihost import to_host as _to_host
+from hip_jax.runs.preemption import Preempted
+from hip_jax.run_folder import RunFolderError
+from hip_jax.runs.run_log import (
     close_quietly,
     episode_spread_metrics,
     first_nonfinite,

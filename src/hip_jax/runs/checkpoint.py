@@ -22,7 +22,7 @@ and rebuilds each leaf as the template's kind: typed PRNG keys (``jax.random.key
 ``jax.random.key_data``) come back as typed keys of the template's implementation, raw ``uint32``
 keys as arrays, NumPy arrays as NumPy arrays, JAX arrays on the template's sharding (or the default
 device), Python and NumPy scalars as scalars of the same type. Zero-size leaves, which orbax
-refuses to write, are kept in the manifest only (`hip_jax.training.checkpoint_leaves`).
+refuses to write, are kept in the manifest only (`hip_jax.runs.checkpoint_leaves`).
 
 Damaged checkpoints: the manifest also holds the CRC-32 of every leaf's bytes as saved (of the
 host copy; leaves spread over several processes, which no process sees whole, have none), and
@@ -50,7 +50,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from hip_jax.checks import check_int
-from hip_jax.training import checkpoint_leaves as leaves_io
+from hip_jax.runs import checkpoint_leaves as leaves_io
 
 __all__ = ["CheckpointCorruptError", "Checkpointer", "CorruptCheckpointWarning",
            "NoUsableCheckpointError"]

@@ -1,4 +1,4 @@
-"""How the train state's leaves are stored in a checkpoint (``hip_jax.training.checkpoint``).
+"""How the train state's leaves are stored in a checkpoint (``hip_jax.runs.checkpoint``).
 
 The manifest lists every leaf's key path, kind, shape and dtype (and, once saved, the CRC-32 of
 its bytes); :func:`check_template` compares a template's manifest with a saved one, and
