@@ -1,4 +1,5 @@
-"""The behaviour search of issue 18: Dreamer v1's actor against the options of DreamerV2/V3.
+"""The behaviour search (results/behavior-search/): Dreamer v1's actor against the options of
+DreamerV2/V3.
 
     python benchmarks/behavior_search.py OUT --stage 1 [--jobs 2] [--variants a,b]
     python benchmarks/behavior_search.py OUT --stage 2 --variants a,b,c [--jobs 1]
@@ -20,7 +21,7 @@ episodes, so that the same success line applies, and the paper's 100 updates per
 steps: folder ``stage4-paper``). The variants and the budgets were
 fixed before any curve of their stage was seen (results/behavior-search/README.md).
 
-Success (issue 18): at target 0 a return better than -100 per 500-step episode with mean
+Success: at target 0 a return better than -100 per 500-step episode with mean
 |a| below 0.5, at target 2 better than standing still (-1,000).
 
 Writes OUT/stage<k>/<variant>/ (run folders), OUT/stage<k>/<variant>.log and

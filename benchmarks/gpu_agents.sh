@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # (timeout --foreground: GNU timeout otherwise signals the whole process group too, so the run
 # may see two SIGTERMs and stop at once, losing its chunk.)
-# The GPU study of one experiment (issues 4 and 13): the paper preset (or $PRESET), the three
+# The GPU study of one experiment: the paper preset (or $PRESET), the three
 # agents x SEEDS seeds, as far as fits in MINUTES minutes. The three agents run as three
 # processes on the one GPU at once (each seeds-vmapped program is latency-bound), then the sweep
 # statistics are computed from whatever the runs reached. The runs go through the seed mesh
 # (`--devices all`), the code path of several GPUs.
 # Usage (on the GPU machine):
 #   [PRESET=smoke] bash benchmarks/gpu_agents.sh OUT_DIR MINUTES [EXP [SEEDS [key=value ...]]]
-# (default EXP halfcheetah_target_velocity_inter, SEEDS 5, PRESET paper). Issue 18 item 5, the
+# (default EXP halfcheetah_target_velocity_inter, SEEDS 5, PRESET paper). The
 # study with the adopted behaviour:
 #   PRESET=smoke bash benchmarks/gpu_agents.sh OUT 8 halfcheetah_target_velocity_pair_inter 5 \
 #     agent.behavior=dreamerv3_tanh train.env_steps=200000

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 18's behaviour search, stage 4, on the GPU: the Oracle on the pair entry, v1 (the paper's
+# The behaviour search (results/behavior-search/), stage 4, on the GPU: the Oracle on the pair entry, v1 (the paper's
 # behaviour) against v3_tanh (DreamerV3's objective on v1's tanh-Normal), seeds 0-2, 200k env
 # steps, the smoke preset (as stages 1-3) and the paper preset side by side, all four runs at once
 # on the one GPU, each cut at MINUTES minutes (a cut run reports its last evaluation; the table

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU check (issue 12): every throughput figure of benchmarks/RESULTS.md that needs a GPU, in
+# The GPU check: every throughput figure of benchmarks/RESULTS.md that needs a GPU, in
 # one script, each program timed alone, programs compiled on parallel threads.
 #
 #   bash benchmarks/gpu_check.sh OUT [--dry-run] [--part all|train|envs]

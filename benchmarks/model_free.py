@@ -1,4 +1,4 @@
-"""The model-free reference of issue 20: Brax's SAC on hip_jax environments through
+"""The model-free reference (results/model-free/): Brax's SAC on hip_jax environments through
 ``hip_jax.interfaces.brax_env``, with the task in the observation or not.
 
     python benchmarks/model_free.py OUT [--runs RUN,RUN,...] [--seeds 3] [--env-steps 50000]

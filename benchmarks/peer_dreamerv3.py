@@ -16,9 +16,9 @@ ratios ours / peer) and ``OUT/peer_anytime.png`` (training-episode return agains
   with train ratio 1024: one update of 16 x 64 replayed steps per env step), from a checkout
   and a virtual environment the user builds (``benchmarks/peer_setup.sh``); nothing of it is in
   this repository. ``--jax.compute_dtype float32`` throughout: its default bfloat16 was slower on
-  this CPU (0.27 against 0.45 updates/s, issue 31). It logs every 30 s (``--run.log_every 30``)
-  so that the curves have points; its records give ``step`` (env steps), ``fps/policy``,
-  ``fps/train`` (replayed steps trained per second), ``episode/score`` and the parameter count
+  this CPU (0.27 against 0.45 updates/s). It logs every 30 s (``--run.log_every 30``) so that
+  the curves have points; its records give ``step`` (env steps), ``fps/policy``, ``fps/train``
+  (replayed steps trained per second), ``episode/score`` and the parameter count
   (``*/param_count``).
 - **Its per-step rendering.** DreamerV3's DMC environment renders a 64x64 frame every step
   even for proprioceptive tasks (for its logged videos; ``embodied/envs/dmc.py``). Variant

@@ -1,4 +1,4 @@
-"""Collection in the step-counted protocol (issue 11): the acting context FIFO equals the
+"""Collection in the step-counted protocol: the acting context FIFO equals the
 context the replay gives for a window starting at the same row, the oracle label stored with a
 row is the task in force when it was produced, and episodes run on across calls.
 

@@ -1,5 +1,4 @@
-"""Evaluation diagnostics (hip_jax.training.diagnostics) and the latent recording of a run
-(issue 13).
+"""Evaluation diagnostics (hip_jax.training.diagnostics) and the latent recording of a run.
 
 The R^2 and metric definitions are checked on planted data; one tiny HiP-Dreamer run (the
 trainer tests' shapes: pendulum_2, tiny preset, 2 seeds, so its programs are shared with

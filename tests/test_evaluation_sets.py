@@ -1,4 +1,4 @@
-"""Fixed evaluation sets and the standing-still reference (issue 13, item 3).
+"""Fixed evaluation sets and the standing-still reference.
 
 Reduced task sets (``levels``), the spread of an evaluation set over the task space
 (``Perturbations.spread``, ``Env.reset_evaluation``), the trainer's fixed evaluation episodes

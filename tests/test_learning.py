@@ -1,4 +1,4 @@
-"""A short learning run must beat a random policy by a clear margin (issues 4 and 11).
+"""A short learning run must beat a random policy by a clear margin.
 
 HiP-Dreamer with the ``smoke`` preset (4 environments per seed, small networks, episodes of 500
 environment steps, 25 updates per environment and 500-step epoch) on HalfCheetah-v5 running
@@ -11,7 +11,7 @@ The bar is set from the spread of every final return measured at 40k on the step
 protocol (10 seed results; Dreamer v1's behaviour learning is fragile here, NOTES.md):
 - seeds 0 and 1 (2 vmapped), Intel Xeon (2026-12-15): 517 and 751;
 - the same, in a clean-clone `make test` on a machine of the same kind: 576 and 123;
-- the same, on an AMD EPYC (issue 18): -233 and 92;
+- the same, on an AMD EPYC (results/behavior-search/): -233 and 92;
 - seeds 0-3 (4 vmapped), Intel Xeon (2026-12-16): -147, 899, 612 and -131 (seed 0 reached 826
   at 30k and collapsed; seed 3 never learned).
 So the mean of two seeds, the bar until 2026-12-16 (random + 150), fails on machines where the

@@ -1,4 +1,4 @@
-"""Hopper learns under the step-counted protocol (issue 11): a robot that falls and ends its
+"""Hopper learns under the step-counted protocol: a robot that falls and ends its
 episode, where the episode-based protocol with its random initial context could not learn.
 
 HiP-Dreamer, the ``smoke`` preset (4 environments per seed, small networks, 500-step episodes,
@@ -15,7 +15,7 @@ and 6 (lengths 48 and 8.5): its imagination discounts past a fall as if the epis
 The test asks for the mean final return to beat the random policy's by 40 (measured gap 67) and
 the mean final length to beat it by 15 environment steps (measured gap 32).
 
-The bars against the spread of 4 seeds (issue 18 item 8; seeds 0-3 vmapped in one run, which
+The bars against the spread of 4 seeds (seeds 0-3 vmapped in one run, which
 computes other numbers than the 2-seed run, 2026-12-16, this machine): final returns 94, 511,
 165 and 209, lengths 62, 374, 129 and 94 environment steps (standing still on the same
 episodes: 136.7). The worst pair of those seeds averages 129.5 (bar 95.4) and 78 steps (bar
@@ -30,7 +30,7 @@ from conftest import random_policy, smoke_run
 from hip_jax import experiments
 from hip_jax.training.trainer import Trainer
 
-OVERRIDES = ["agent.pcont=true"]  # also the registry's setting for Hopper (issue 18 item 7)
+OVERRIDES = ["agent.pcont=true"]  # the registry's setting for Hopper: results/pcont-per-robot/
 
 
 def test_hip_dreamer_hopper_learns_to_stay_up(tmp_path):

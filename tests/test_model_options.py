@@ -1,4 +1,4 @@
-"""DreamerV3's world-model and critic options (AgentConfig.model and its fields, issue 30): the
+"""DreamerV3's world-model and critic options (AgentConfig.model and its fields): the
 networks they build (LayerNorm / RMSNorm + SiLU, categorical latents, two-hot heads that start
 at zero) with HiP's task input unchanged, a tiny update for every task source, the critic's EMA
 regulariser, the bundle and its validation, and the paper preset pinned to its values."""
@@ -245,7 +245,7 @@ PAPER = dict(
     actor_entropy=0.0, actor_grad="dynamics", actor_grad_mix=0.1, return_norm="none",
     return_norm_decay=0.99, reward_action=False, pcont=False, pcont_scale=10.0, pcont_layers=3,
     batch_size=50, seq_len=50, compute_dtype="float32", unroll=1,
-    # the world-model and critic options of issue 30, off (Dreamer v1)
+    # DreamerV3's world-model and critic options, off (Dreamer v1)
     model="dreamerv1", symlog_obs=False, reward_dist="normal", value_dist="normal",
     twohot_bins=255, head_zero_init=False, latent="gaussian", latent_classes=32, unimix=0.01,
     norm="none", activation="elu", kl_loss="balanced", kl_dyn_scale=0.5, kl_rep_scale=0.1,

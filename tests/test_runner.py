@@ -87,7 +87,7 @@ def test_every_agent_trains_and_logs_finite_metrics(runs, agent):
         assert {"model_loss", "actor_loss", "value_loss", "kl", "train_return",
                 "eval_length"} <= set(log[0])
         assert log[1]["eval_length"] == 40.0
-        # the actor's diagnostics every epoch (the saturated-pose trap, issue 18)
+        # the actor's diagnostics every epoch (the saturated-pose trap, results/behavior-search/)
         assert {"imag_action_abs", "imag_action_sat", "actor_std", "imag_grad_reward",
                 "imag_grad_value", "imag_outward", "imag_outward_value"} <= set(log[0])
         assert all(0.0 <= rec["imag_action_sat"] <= 1.0 for rec in log)
@@ -158,7 +158,7 @@ def test_a_finished_run_is_not_rerun(runs):
 def test_run_folder_refuses_another_config(runs):
     folder, _, config = runs["oracle"]
     other = experiments.apply_overrides(config, ["agent.model_lr=1e-3"])
-    # the message names what differs (a registry change, say Hopper's agent.pcont in session 9,
+    # the message names what differs (a registry change, say Hopper's agent.pcont = true,
     # makes an old folder refuse the same command)
     with pytest.raises(ValueError, match=r"different config, .*agent\.model_lr: 0\.0006 -> 0\.001"):
         Run(other, SEEDS, folder, progress=False).execute()
@@ -226,7 +226,7 @@ def test_extend_gives_the_metrics_of_the_larger_budget_from_the_start(runs, tmp_
 
 
 def test_episode_spread_metrics_on_planted_returns():
-    """The median and lowest return per seed, over its evaluation episodes (issue 18 item 8):
+    """The median and lowest return per seed, over its evaluation episodes:
     one failed episode moves the mean, not the median."""
     returns = np.array([[700.0, 710.0, -300.0, 690.0, 705.0], [5.0, -3.0, 0.0, 1.0, 2.0]])
     got = episode_spread_metrics({"returns": returns})

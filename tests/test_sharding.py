@@ -1,4 +1,4 @@
-"""Seeds sharded over several devices give the same per-seed metrics as one device (issue 7).
+"""Seeds sharded over several devices give the same per-seed metrics as one device.
 
 Runs in subprocesses with simulated CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=N``): a tiny run of 4 seeds on one device

@@ -52,7 +52,7 @@ BEHAVIORS: dict[str, dict[str, Any]] = {
     "dreamerv3": dict(actor_dist="bounded_normal", actor_entropy=3e-4, actor_grad="reinforce",
                       actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
     # Not a published Dreamer: DreamerV3's actor objective on Dreamer v1's tanh-Normal, a
-    # deviation from the paper adopted by measurement (issue 18, results/behavior-search/,
+    # deviation from the paper adopted by measurement (results/behavior-search/,
     # stage 4): the only variant that takes the Oracle out of the saturated-pose trap on the
     # target-velocity pair entry (smoke preset, 3 seeds, 200k env steps: target 0 -80 with
     # mean |a| 0.35, target 2 -340, standing still -1 and -1,000; Dreamer v1 -257 with |a| 0.88

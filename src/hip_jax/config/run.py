@@ -17,7 +17,7 @@ SCHEDULES = ("none", "inter", "intra")
 DEFAULT_PERIOD = 200
 EVAL_TASKS = ("fixed", "random")
 
-# the AgentConfig fields of the world-model and critic options (issue 30), written to
+# the AgentConfig fields of the world-model and critic options (DreamerV3's recipe), written to
 # config.json only where they are not at their defaults (Config.to_dict)
 MODEL_OPTIONS = ("model",) + tuple(k for k in MODELS["dreamerv1"]
                                    if k not in ("free_nats", "target_update", "target_tau"))

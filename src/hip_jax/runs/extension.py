@@ -27,9 +27,9 @@ from typing import Any
 
 import jax
 
-from hip_jax.training import replay
-from hip_jax.runs.checkpoint import CheckpointCorruptError
 from hip_jax.run_folder import RunFolderError
+from hip_jax.runs.checkpoint import CheckpointCorruptError
+from hip_jax.training import replay
 
 SET_ASIDE = "shorter-budget"  # the suffix of a checkpoint folder of a partial last chunk
 _BUDGET = ("train", "env_steps")

@@ -57,8 +57,8 @@ def log_chunk(c: int, per_chunk: int, epochs: dict, evaluation: dict, seed_dirs,
 def episode_spread_metrics(episodes: dict) -> dict[str, np.ndarray]:
     """The spread of a seed's evaluation returns over its episodes: ``eval_return_median`` and
     ``eval_return_min`` ``[S]``. The median tells a policy that lost its gait (every episode
-    low) from one episode that failed (the mean drops, the median does not): issue 18 item 8,
-    where four episodes' mean could not tell them apart (results/behavior-search, stage 5)."""
+    low) from one episode that failed (the mean drops, the median does not), which four
+    episodes' mean could not tell apart in results/behavior-search/, stage 5."""
     returns = np.asarray(episodes["returns"], np.float64)  # [S, E]
     return {"eval_return_median": np.median(returns, axis=1),
             "eval_return_min": returns.min(axis=1)}

@@ -40,16 +40,16 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from hip_jax import run_folder
 from hip_jax.checks import check_int
 from hip_jax.config import Config
-from hip_jax import run_folder
+from hip_jax.run_folder import RunFolderError
 from hip_jax.runs import extension, preemption, run_lock
 from hip_jax.runs.checkpoint import Checkpointer, NoUsableCheckpointError
 from hip_jax.runs.multihost import barrier as _barrier
 from hip_jax.runs.multihost import mesh_sharding as _mesh_sharding
 from hip_jax.runs.multihost import to_host as _to_host
 from hip_jax.runs.preemption import Preempted
-from hip_jax.run_folder import RunFolderError
 from hip_jax.runs.run_log import (
     close_quietly,
     episode_spread_metrics,
