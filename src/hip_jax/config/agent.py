@@ -55,111 +55,18 @@ __all__ = ["ACTIVATIONS", "ACTOR_DISTS", "ACTOR_GRADS", "BEHAVIORS", "COMPUTE_DT
 
 @dataclasses.dataclass(frozen=True)
 class AgentConfig:
-    """Hyperparameters of HiP-Dreamer and its baselines.
+    """Hyperparameters of HiP-Dreamer and its baselines (every field: ``docs/options.md``).
 
-    Task inference (paper section 3.1, Appendix B.1):
-      task_source: ``"inferred"`` (HiP-Dreamer: ``l`` from the set encoder), ``"none"`` (vanilla
-        Dreamer: no task input anywhere) or ``"oracle"`` (the environment's true task vector stands
-        where ``l`` stands).
-      latent_task_size: dimensions of ``l`` (paper: 20).
-      set_encoder_units: width of the set encoder's shared and two separate layers (paper: 240).
-      context_size: N, transitions in the context FIFO (paper: 20).
-      context_padding: ``"mask"`` (missing transitions at an episode start contribute no
-        precision) or ``"zeros"`` (the paper: zero-padded transitions are encoded like real ones).
-      task_forgetting: in (0, 1]; the precision of a context transition of age k (0 = newest) is
-        multiplied by ``task_forgetting ** k``. 1.0 is the paper's plain aggregation.
-      task_prior_mean, task_prior_var: the Gaussian prior p_0(l) (elementwise).
-      task_min_var: added to the softplus of the set encoder's variance output.
-
-    HiP-RSSM (section 3.2; Dreamer v1 sizes): deter_size (GRU), stoch_size, hidden_size, min_std
-    (std = softplus(x) + min_std); MLP observation encoder and decoder of ``*_layers`` x
-    ``*_units`` ELU layers; reward, value and actor heads of ``units`` wide ELU layers.
-
-    Optimisation: Adam with ``adam_eps``, learning rates, global-norm clipping ``grad_clip``.
-    World-model loss: unit-variance Gaussian log-likelihoods of observation and reward (the reward
-    term scaled by ``reward_loss_scale``), plus ``kl_scale`` times the DreamerV2-balanced KL
-    (``kl_balance`` on the prior side) with ``free_nats`` applied to each balanced term.
-
-    Behaviour (section 3.3): lambda-returns with ``discount``, ``lambda_`` over ``horizon``
-    imagined steps; the critic target network is updated softly with ``target_tau`` every update
-    (``target_update="soft"``) or copied every ``target_period`` updates (``"hard"``).
-    Acting: Gaussian exploration noise of std ``expl_noise``, actions clipped to [-1, 1].
-
-    Behaviour-learning options of the later Dreamers (:mod:`hip_jax.model.losses`,
-    :mod:`hip_jax.model.action_dist`; every default is Dreamer v1's, the paper's):
-      behavior: the named bundle of these options the config started from (``BEHAVIORS``;
-        setting it, as an override or in a registry entry, sets the bundle's fields; later
-        overrides win); ``"dreamerv1"`` is the paper's.
-      actor_dist: ``"tanh_normal"`` (Dreamer v1), ``"trunc_normal"`` (DreamerV2, std in
-        (0.1, 2.1)) or ``"bounded_normal"`` (DreamerV3, std in (0.1, 1)).
-      actor_entropy: weight of the policy's entropy in the actor objective (Dreamer v1: 0;
-        DreamerV2 ``actor_ent`` 1e-4 on DMC, DreamerV3 ``actent`` 3e-4).
-      actor_grad: ``"dynamics"`` (analytic gradients of the lambda-returns through the world
-        model, Dreamer v1), ``"reinforce"`` (score function with the target critic as baseline,
-        DreamerV2 ``actor_grad: reinforce``, DreamerV3) or ``"both"``: ``actor_grad_mix`` times
-        the dynamics objective plus ``1 - actor_grad_mix`` times REINFORCE (DreamerV2
-        ``actor_grad_mix: 0.1``).
-      return_norm: ``"none"`` or ``"percentile"``: the actor's returns (and advantages) are
-        divided by ``max(1, S)``, S an EMA (decay ``return_norm_decay``, DreamerV3's rate 0.01)
-        of the 95th minus the 5th percentile of the imagined lambda-returns (DreamerV3
-        ``retnorm: {impl: perc, rate: 0.01, limit: 1.0, perclo: 5, perchi: 95}``).
-      reward_action: the reward head reads the action that led to the state too,
-        p(r_t | s_t, a_{t-1}, l), so that an action cost is a direct input (not in any Dreamer).
-
-    World-model and critic options of DreamerV3 (Hafner et al. 2023; every default is Dreamer
-    v1's; the repository danijar/dreamerv3 at HEAD e3f0224, "ec526b9" its first release, the
-    paper's; :mod:`hip_jax.model.heads`, :mod:`hip_jax.model.categorical`,
-    :mod:`hip_jax.model.kl` cite the code they follow). HiP's task input ``l`` enters every
-    network as before, whatever they are:
-      model: the named bundle of these options the config started from (``MODELS``, set as
-        ``behavior`` sets ``BEHAVIORS``); ``"dreamerv1"`` is every option off, ``"dreamerv3"``
-        all of them on with DreamerV3's values; sizes stay the preset's.
-      symlog_obs: the encoder reads ``symlog(o)`` and the decoder regresses ``symlog(o)`` by a
-        squared error summed over the dimensions (``rssm.py`` ``Encoder`` ``symlog: True``,
-        ``Decoder`` ``symlog_mse``); off: Dreamer v1's unit-variance Gaussian of ``o``.
-      reward_dist, value_dist: ``"normal"`` (Dreamer v1: a unit-variance Gaussian, for the
-        critic the 0.5 squared error) or ``"symexp_twohot"``: two-hot regression over
-        ``twohot_bins`` (odd, DreamerV3 ``configs.yaml`` ``rewhead``/``value`` ``bins: 255``)
-        symexp-spaced bins (``embodied/jax/heads.py`` ``Head.symexp_twohot``).
-      head_zero_init: the output layers of the reward head and the critic start at zero
-        (``configs.yaml`` ``rewhead``/``value`` ``outscale: 0.0``): they predict 0 at first.
-      latent: ``"gaussian"`` (Dreamer v1: ``stoch_size`` Gaussians) or ``"categorical"``:
-        ``stoch_size`` categoricals of ``latent_classes`` classes, straight-through one-hot
-        samples, mixed with ``unimix`` uniform (``configs.yaml`` ``rssm: stoch 32, classes 64,
-        unimix 0.01``; ec526b9 ``classes: 32``); the heads read ``stoch_size *
-        latent_classes + deter_size`` features.
-      norm, activation: every hidden dense layer (encoder, decoder, heads, actor, critic, the
-        set encoder, the RSSM cell's layers, the GRU's input layer among them) is followed by
-        ``norm`` (``"none"``, ``"layer"`` or ``"rms"``, eps 1e-4: ``nets.py`` ``Norm``) and
-        ``activation`` (``"elu"``, Dreamer v1, or ``"silu"``): ``configs.yaml`` ``act: silu,
-        norm: rms``; ec526b9 ``act: silu, norm: layer``. The GRU cell itself is unchanged.
-      kl_loss: ``"balanced"`` (the paper: ``kl_balance``, free nats on the batch means) or
-        ``"split"``: ``kl_dyn_scale * max(free_nats, KL(sg(q) || p)) + kl_rep_scale *
-        max(free_nats, KL(q || sg(p)))`` clipped on every step (``rssm.py`` ``RSSM.loss``;
-        ec526b9 ``loss_scales: dyn 0.5, rep 0.1``, ``free: 1.0``; HEAD ``dyn: 1.0``); both
-        are scaled by ``kl_scale``.
-      value_slowreg: weight of the critic's regulariser towards the target critic (an EMA of
-        the critic with ``target_update="soft"``): ``-log p_v(sg(v'(s, l)))`` added to the
-        value loss with the same weights (``agent.py`` ``imag_loss``: ``value.loss(sg(
-        slowvalue.pred()))`` times ``slowreg: 1.0``; ``configs.yaml`` ``slowvalue: {rate:
-        0.02, every: 1}``). DreamerV3's replay value loss (``repval``) is not built.
-
-    Termination (Dreamer v1's ``pcont`` option, off by default as in Dreamer v1 and the paper):
-    ``pcont=True`` adds a continuation head p(gamma_t | s_t, l) (a Bernoulli of ``pcont_layers``
-    x ``units`` ELU layers) trained on ``discount * (1 - terminal_t)`` with weight
-    ``pcont_scale``; imagination then discounts by its predicted mean instead of the constant
-    ``discount``, so returns stop at predicted terminations (Hopper, Walker2d fall over).
-
-    Data: ``batch_size`` sequences of ``seq_len`` steps per update.
-
-    Speed (neither changes the algorithm; bfloat16 changes its rounding): ``compute_dtype``
-    ``"float32"`` (default) or ``"bfloat16"``, DreamerV3's mixed precision: every dense layer
-    (MLPs, heads, RSSM cell, GRU, set encoder) computes in bfloat16 with float32 parameters,
-    while optimiser states, gradients, losses, log-probabilities, KLs, lambda-returns, the task
-    aggregation, stds and the RSSM state stay float32 (``hip_jax.model.networks``); no loss scaling.
-    ``unroll`` (>= 1, default 1): the unroll factor of the
-    ``lax.scan`` of filtering (``rssm.observe``), imagination (``rssm.imagine``) and the
-    lambda-returns, so that XLA can fuse several steps (same results to float tolerance).
+    Defaults are the paper's (Appendix B.3) and Dreamer v1's where the paper is silent. The
+    groups, in field order: task inference (``task_source``: ``"inferred"`` HiP-Dreamer,
+    ``"none"`` vanilla, ``"oracle"``; sizes of ``l``, the set encoder and the context; padding,
+    forgetting, prior), the HiP-RSSM and heads (Dreamer v1 sizes), optimisation, the world-model
+    loss (KL balancing, free nats), behaviour (lambda-returns, target critic, exploration), the
+    behaviour options of the later Dreamers (``behavior`` and its bundle's fields), DreamerV3's
+    world-model and critic options (``model`` and its bundle's fields; HiP's ``l`` enters every
+    network whatever they are), termination (``pcont``), data (``batch_size`` x ``seq_len``) and
+    speed (``compute_dtype``, ``unroll``: neither changes the algorithm). Bad values raise a
+    ``ValueError`` naming the field (the table ``_RULES``).
     """
 
     # Task inference.

@@ -1,58 +1,15 @@
-"""Perturbation families and schedules of the non-stationary environments (paper, Appendix C).
+"""Perturbation families and schedules of the non-stationary environments (paper, Appendix C;
+the whole reference: ``docs/environments.md``).
 
-A family is sampled into ``State.params[family]`` and applied inside the compiled step, so every
-environment of a vmapped batch carries its own values:
-
-==================  ============================  ===========================================
-family              ``params[family]``            effect (Appendix C.1 / C.2)
-==================  ============================  ===========================================
-``wind``            ``[nbody - 1, 3]`` N          world-frame force at the centre of mass of
-                                                  every body (``data.xfrc_applied[1:, :3]``)
-``joint``           ``[nu]`` Nm                   torque added at each actuated joint
-                                                  (``data.qfrc_applied``)
-``actuator``        ``[nu]`` one-hot              the marked actuator is deactivated:
-                                                  ``ctrl = action * (1 - one_hot)``
-``mass``            ``[nbody - 1]``               common scale of mass and inertia per body
-                                                  (1 for bodies outside the drawn subset)
-``friction``        ``[nfeet]``                   sliding friction of each foot-ground contact
-``target_velocity`` ``[]`` m/s                    target x-velocity of the reward
-==================  ============================  ===========================================
-
-Values are uniform in each family's range (:data:`DEFAULT_RANGES`, the paper's, overridable),
-or, with ``levels = k >= 2``, uniform over k evenly spaced values of the range, its ends
-included (a reduced task set: ``target_velocity=(-2, 2)`` with ``levels=2`` draws -2 or 2 m/s).
-``mass`` draws a random subset of the bodies (``mass_subset="random"``: a size ``k`` uniform in
-``1..nbody-1``, then ``k`` distinct bodies uniformly; ``"all"``: every body) and an independent
-scale per chosen body. The oracle task vector (``State.info["task"]``) concatenates the flattened
-``params`` of the chosen families in the canonical order of :data:`FAMILIES`, whatever order the
-user gave (see ``Perturbations.task_slices``).
-
-Derived quantities. After a mass change MJX would still use the compile-time
-``body_subtreemass``, ``body_invweight0``, ``dof_invweight0``, ``dof_M0`` and ``actuator_acc0``.
-All five are recomputed from the scaled masses exactly as ``mj_setConst`` does at ``qpos0``
-(mujoco issue #1607; ``actuator_acc0`` for joint transmissions, the only kind here): the
-joint-space inertia at ``qpos0`` is ``sum_b s_b K_b + diag(armature)`` with ``K_b`` precomputed
-from the body Jacobians, so the recomputation is a few small matrix products. (The test suite
-checks the result against ``mujoco.mj_setConst``.)
-
-Friction. MuJoCo takes the elementwise maximum of the two geoms' friction for a contact. So that
-a foot's contact with the ground can go below the ground's own friction, the ``friction`` family
-rewrites the model once: the floor's friction becomes 0 and every other geom's becomes
-``max(own, floor)``, which leaves every floor contact exactly as before; the feet's sliding
-friction is then set from ``params``. Its nominal value is the unperturbed foot-ground friction
-(HalfCheetah 1.0, Hopper 2.0, Walker2d 1.9). Contacts between two non-floor geoms (only Hopper's
-rare self-contacts) see ``max(own, floor)`` in place of their own friction.
-
-Schedules (section 4 of the paper): ``none`` (no family allowed: the nominal robot), ``inter``
-(drawn at reset, fixed within the episode), ``intra`` (drawn at reset and again whenever the
-episode's step counter reaches a multiple of ``period``, so the values in force for environment
-steps ``[j * period, (j + 1) * period)`` are constant and change at every boundary).
-
-Evaluation sets. :meth:`Perturbations.spread` gives episode ``index`` of a fixed set of
-``count`` evaluation episodes values that cover the task space where that is well defined: a
-scalar family (``target_velocity``) takes the ``index``-th of ``count`` evenly spaced quantiles
-of its range (with levels: level ``index mod k``), ``actuator`` disables actuator ``index mod
-nu``; the vector-valued families are drawn from the episode's key as at any reset.
+A family (``wind``, ``joint``, ``actuator``, ``mass``, ``friction``, ``target_velocity``) is
+sampled into ``State.params[family]`` and applied inside the compiled step, so every environment
+of a vmapped batch carries its own values, uniform in the family's range (:data:`DEFAULT_RANGES`)
+or over ``levels`` evenly spaced values. The oracle task vector ``State.info["task"]``
+concatenates them in the order of :data:`FAMILIES`. A mass change recomputes the five derived
+quantities ``mj_setConst`` would (mujoco issue #1607); ``friction`` rewrites the floor's friction
+so that a foot's can go below it. Schedules: ``none``, ``inter`` (drawn at reset) and ``intra``
+(also every ``period`` environment steps). :meth:`Perturbations.spread` gives the fixed
+evaluation sets.
 """
 
 from __future__ import annotations
