@@ -33,7 +33,7 @@ bench: install
 	$(BIN)/python benchmarks/env_throughput.py $(BENCH_ARGS)
 
 lint: install
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks studies
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

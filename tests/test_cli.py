@@ -14,7 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hip_jax import experiments, run, sweep
+from hip_jax import experiments
+from hip_jax.cli import run, sweep
 from hip_jax.config import AgentConfig, EnvConfig, TrainConfig
 from hip_jax.runs import run_lock, runner
 

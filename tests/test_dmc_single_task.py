@@ -1,4 +1,4 @@
-"""``benchmarks/dmc_single_task.py``: DreamerV3's published curves read from a scores file, the
+"""``studies/dmc_single_task.py``: DreamerV3's published curves read from a scores file, the
 IQM at given env steps, the fraction and the wall time, on planted run folders (no training)."""
 
 import gzip
@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
 
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("dmc_single_task", BENCH / "dmc_single_task.py")
+    spec = importlib.util.spec_from_file_location("dmc_single_task", STUDIES / "dmc_single_task.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -4,7 +4,8 @@ line's messages. Nothing here compiles."""
 
 import pytest
 
-from hip_jax import envs, experiments, interfaces, run
+from hip_jax import envs, experiments, interfaces
+from hip_jax.cli import run
 from hip_jax.config import EnvConfig
 from hip_jax.interfaces import named
 

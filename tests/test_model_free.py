@@ -1,4 +1,4 @@
-"""``benchmarks/model_free.py`` (Brax's SAC through ``hip_jax.interfaces.brax_env``): its runs, task
+"""``studies/model_free.py`` (Brax's SAC through ``hip_jax.interfaces.brax_env``): its runs, task
 levels, records, table and plot without training; a tiny SAC run only on demand.
 
 The tiny run is skipped unless ``HIP_JAX_MODEL_FREE_SMOKE=1``: compiling Brax's SAC programs
@@ -19,15 +19,14 @@ import pytest
 
 from hip_jax.interfaces import named
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+STUDIES = Path(__file__).resolve().parents[1] / "studies"
 PAIR = "halfcheetah_target_velocity_pair_inter"
 LEVELS = ("target_velocity=0", "target_velocity=2")
 
 
 @pytest.fixture(scope="module")
 def model_free():
-    sys.path.insert(0, str(BENCH))  # the script imports benchmarks/_common.py
-    spec = importlib.util.spec_from_file_location("model_free", BENCH / "model_free.py")
+    spec = importlib.util.spec_from_file_location("model_free", STUDIES / "model_free.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -94,7 +93,7 @@ def test_runs_levels_records_table_and_plot(model_free, tmp_path):
                     reason="compiles Brax's SAC: minutes on 2 CPU cores (module docstring); "
                     "HIP_JAX_MODEL_FREE_SMOKE=1 runs it")
 def test_tiny_sac_run(tmp_path):
-    args = [sys.executable, str(BENCH / "model_free.py"), str(tmp_path), "--runs", f"{PAIR}:task",
+    args = [sys.executable, str(STUDIES / "model_free.py"), str(tmp_path), "--runs", f"{PAIR}:task",
             "--seeds", "1", "--env-steps", "3000", "--min-replay", "500", "--evals", "3",
             "--episode-length", "50", "--eval-envs", "4"]
     subprocess.run(args, check=True, timeout=1200)

@@ -13,7 +13,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from hip_jax import plot as plot_command
+from hip_jax.cli import plot as plot_command
 from hip_jax.report import analysis
 from hip_jax.report import plots as plot
 

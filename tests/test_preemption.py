@@ -16,8 +16,8 @@ import time
 import jax
 import pytest
 
-from hip_jax import run as run_command
-from hip_jax import sweep
+from hip_jax.cli import run as run_command
+from hip_jax.cli import sweep
 from hip_jax.runs import preemption, runner
 from hip_jax.runs.preemption import Preempted
 

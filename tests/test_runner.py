@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from hip_jax import experiments
-from hip_jax import run as run_command
+from hip_jax.cli import run as run_command
 from hip_jax.run_folder import read_metrics
 from hip_jax.runs.run_log import episode_spread_metrics
 from hip_jax.runs.runner import NonFiniteError, Run, RunFolderError, first_nonfinite, seed_keys

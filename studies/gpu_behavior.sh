@@ -4,7 +4,7 @@
 # steps, the smoke preset (as stages 1-3) and the paper preset side by side, all four runs at once
 # on the one GPU, each cut at MINUTES minutes (a cut run reports its last evaluation; the table
 # says how far it got). Designed before any of its curves (results/behavior-search/README.md).
-#   bash benchmarks/gpu_behavior.sh OUT [MINUTES] [--dry-run]
+#   bash studies/gpu_behavior.sh OUT [MINUTES] [--dry-run]
 # Writes flat files into OUT: gpu_behavior.log, stage4.md, stage4-paper.md, metrics.tgz.
 # --dry-run: the tiny preset and 1,200 env steps, to check the script on a CPU.
 set -u
@@ -33,7 +33,7 @@ for i in 0 1; do
   p=${presets[$i]}
   # the second dry-run job writes its folder under another name, as the paper one does
   dest="$work/$i"
-  timeout --signal=TERM --kill-after=30 "$((minutes * 60))" $py benchmarks/behavior_search.py \
+  timeout --signal=TERM --kill-after=30 "$((minutes * 60))" $py studies/behavior_search.py \
     "$dest" --stage 4 --variants v1,v3_tanh --jobs 2 --preset "$p" "${extra[@]}" \
     > "$work/search_$i.log" 2>&1 &
   pids+=($!)
@@ -43,7 +43,7 @@ for i in 0 1; do
   p=${presets[$i]}
   sub=stage4; [ "$p" = smoke ] || sub="stage4-$p"
   # the table from whatever the runs reached (a run stopped by the cut has its last evaluation)
-  $py benchmarks/behavior_search.py "$work/$i" --stage 4 --variants v1,v3_tanh --preset "$p" \
+  $py studies/behavior_search.py "$work/$i" --stage 4 --variants v1,v3_tanh --preset "$p" \
     --report > /dev/null 2>&1
   name=$([ $i = 0 ] && echo stage4 || echo stage4-paper)
   cp "$work/$i/$sub/table.md" "$out/$name.md" 2>/dev/null

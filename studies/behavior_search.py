@@ -1,13 +1,13 @@
 """The behaviour search (results/behavior-search/): Dreamer v1's actor against the options of
 DreamerV2/V3.
 
-    python benchmarks/behavior_search.py OUT --stage 1 [--jobs 2] [--variants a,b]
-    python benchmarks/behavior_search.py OUT --stage 2 --variants a,b,c [--jobs 1]
-    python benchmarks/behavior_search.py OUT --stage 3 --variants v1,v3_tanh
-    python benchmarks/behavior_search.py OUT --stage 4 --variants v1,v3_tanh [--preset paper]
-    python benchmarks/behavior_search.py OUT --stage 4 --variants v1,v3_tanh --extend
+    python studies/behavior_search.py OUT --stage 1 [--jobs 2] [--variants a,b]
+    python studies/behavior_search.py OUT --stage 2 --variants a,b,c [--jobs 1]
+    python studies/behavior_search.py OUT --stage 3 --variants v1,v3_tanh
+    python studies/behavior_search.py OUT --stage 4 --variants v1,v3_tanh [--preset paper]
+    python studies/behavior_search.py OUT --stage 4 --variants v1,v3_tanh --extend
         # the same, going on from stage 3's run folders copied into OUT/stage4/ first
-    python benchmarks/behavior_search.py OUT --report     # tables only (README.md's rows)
+    python studies/behavior_search.py OUT --report     # tables only (README.md's rows)
 
 Every run is ``python -m hip_jax.run`` on the reduced pair entry
 (``halfcheetah_target_velocity_pair_inter``: target 0 or 2 m/s per episode), the Oracle agent
@@ -15,7 +15,7 @@ Every run is ``python -m hip_jax.run`` on the reduced pair entry
 episodes (targets 0, 2, 0, 2). Stage 1: seed 0, 22k env steps (5 chunks). Stage 2: seeds 0-2
 (vmapped), 42k env steps (10 chunks). Stage 3 (the longer budget): seeds 0-2, 100k env steps
 (25 chunks), for the paper's behaviour and stage 2's best. Stage 4: the same two, seeds 0-2,
-200k env steps (on the GPU: ``benchmarks/gpu_behavior.sh``), with the smoke preset and, side by
+200k env steps (on the GPU: ``studies/gpu_behavior.sh``), with the smoke preset and, side by
 side, the paper preset (its networks and training; episodes of 500 steps and 4 fixed evaluation
 episodes, so that the same success line applies, and the paper's 100 updates per 1,000 env
 steps: folder ``stage4-paper``). The variants and the budgets were

@@ -1,7 +1,7 @@
 """The model-free reference (results/model-free/): Brax's SAC on hip_jax environments through
 ``hip_jax.interfaces.brax_env``, with the task in the observation or not.
 
-    python benchmarks/model_free.py OUT [--runs RUN,RUN,...] [--seeds 3] [--env-steps 50000]
+    python studies/model_free.py OUT [--runs RUN,RUN,...] [--seeds 3] [--env-steps 50000]
         [--episode-length 500] [--evals 21] [--num-envs 8] [--updates-per-step 8]
         [--batch-size 256] [--min-replay 5000] [--eval-envs 16] [--plot-only]
 
@@ -53,9 +53,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _common import commit
 
-import hip_jax
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _common import commit  # noqa: E402  (the benchmarks' helper: the commit of a record)
+
+import hip_jax  # noqa: E402
 from hip_jax import interfaces
 from hip_jax.envs.dmc import DMCEnv
 from hip_jax.interfaces import named

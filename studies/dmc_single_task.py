@@ -1,6 +1,6 @@
 """Single-task DMC against DreamerV3's published learning curves (the held-out reference).
 
-    python benchmarks/dmc_single_task.py OUT --dreamerv3-scores PATH [--tasks T,T,...]
+    python studies/dmc_single_task.py OUT --dreamerv3-scores PATH [--tasks T,T,...]
         [--variants NAME,NAME,...] [--seeds 3] [--env-steps 100000] [--preset smoke]
         [--at 50000,100000] [--report-only]
 
