@@ -439,3 +439,32 @@ def test_a_run_without_a_usable_checkpoint_exits_2(runs, tmp_path, capsys):
     err = capsys.readouterr().err
     assert exit_.value.code == 2 and err.startswith("error: no usable checkpoint in "), err
     assert "delete" in err and not (copy / "run.lock").exists()
+
+
+def test_evaluate_on_the_fixed_set_gives_the_logged_returns(runs, tmp_path, capsys):
+    """``python -m hip_jax.evaluate`` on a finished run's newest checkpoint and its fixed
+    evaluation set: the same episodes with the keys of the run's own last evaluation (from the
+    checkpoint before it), so every seed's mean return and its return per skill are the ones
+    the last ``metrics.jsonl`` record logged."""
+    import csv
+
+    from hip_jax.cli import evaluate
+
+    folder, _, config = runs["hip"]
+    out = tmp_path / "eval"
+    assert evaluate.main([str(folder), "--out", str(out)]) == 0
+    assert "the run's own evaluation keys" in capsys.readouterr().out
+    with open(out / "evaluation.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == SEEDS * config.train.eval_episodes
+    for s in range(SEEDS):
+        logged = read_metrics(folder / f"seed_{s}" / "metrics.jsonl")[-1]
+        mine = [r for r in rows if int(r["seed"]) == s]
+        returns = np.asarray([float(r["returns"]) for r in mine])
+        np.testing.assert_allclose(returns.mean(), logged["eval_return"], rtol=1e-6)
+        for skill in ("swingup", "spin"):
+            level = [float(r["returns"]) for r in mine if r["task"] == skill]
+            np.testing.assert_allclose(np.mean(level), logged[f"eval_return[{skill}]"],
+                                       rtol=1e-6)
+        still = np.mean([float(r["still"]) for r in mine])
+        np.testing.assert_allclose(still, logged["eval_return_still"], rtol=1e-6)

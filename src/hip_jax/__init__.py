@@ -9,6 +9,11 @@ import os
 
 __version__ = "0.1.0"
 
+# MuJoCo picks its OpenGL backend when it is first imported: on a machine without a display, EGL
+# (headless rendering: ``python -m hip_jax.evaluate --video``), unless MUJOCO_GL says otherwise.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"
+
 
 def enable_compilation_cache(path: str | None = None) -> str:
     """Turn on JAX's persistent compilation cache (on by default for the command line and tests).

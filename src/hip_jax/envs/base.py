@@ -67,6 +67,11 @@ class Env(Protocol):
         same keys, the same episodes for every agent and every evaluation."""
         ...
 
+    def reset_to(self, key: jax.Array, values: dict) -> State:
+        """An episode with the task ``values`` (task family -> scalar: a perturbation's value,
+        a DMC ``"skill"`` id); the rest drawn from ``key`` as at any reset."""
+        ...
+
     def step(self, state: State, action: jax.Array) -> State: ...
 
     def task_label(self, task) -> str | None:

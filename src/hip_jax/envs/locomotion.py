@@ -225,6 +225,11 @@ class LocomotionEnv:
         :meth:`reset` draws it from ``key``."""
         return self._reset(key, lambda k: self.perturbations.spread(k, index, count))
 
+    def reset_to(self, key: jax.Array, values: dict) -> State:
+        """An episode whose perturbation values are ``values`` (``Perturbations.fixed``, held
+        for the whole episode unless the schedule is ``intra``), the rest as :meth:`reset`."""
+        return self._reset(key, lambda k: self.perturbations.fixed(k, values))
+
     def _reset(self, key: jax.Array, draw) -> State:
         k_state, k_params, k_qpos, k_qvel = jax.random.split(key, 4)
         params = draw(k_params)

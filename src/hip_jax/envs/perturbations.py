@@ -287,6 +287,26 @@ class Perturbations:
             out["actuator"] = jax.nn.one_hot(index % self.nu, self.nu)
         return out
 
+    def fixed(self, key: jax.Array, values: dict) -> dict:
+        """:meth:`sample` with the families of ``values`` (family -> a scalar, may be traced) set
+        to them: ``target_velocity`` the target, ``actuator`` the index of the deactivated one,
+        ``mass`` the scale of every body, ``joint`` the torque at every joint, ``friction`` that
+        of every foot, ``wind`` a force along x on every body (the task of
+        ``python -m hip_jax.evaluate --tasks``)."""
+        out = self.sample(key)
+        for family, value in values.items():
+            if family not in self.families:
+                raise ValueError(f"task family {family!r} is invalid: allowed one of "
+                                 f"{self.families}")
+            value = jnp.asarray(value, out[family].dtype)
+            if family == "actuator":
+                out[family] = jax.nn.one_hot(value.astype(jnp.int32), self.nu)
+            elif family == "wind":
+                out[family] = jnp.zeros_like(out[family]).at[:, 0].set(value)
+            else:
+                out[family] = jnp.broadcast_to(value, out[family].shape)
+        return out
+
     def task(self, params: dict) -> jax.Array:
         """The oracle task vector ``[task_size]`` of the values in force (Appendix C)."""
         parts = [jnp.ravel(params[f]) for f in self.families]

@@ -108,6 +108,11 @@ class BatchedEnv:
         return self._started(
             jax.vmap(lambda k, i: self.env.reset_evaluation(k, i, count))(keys, index))
 
+    def reset_to(self, keys: jax.Array, values: dict) -> State:
+        """:meth:`reset_keys` of episodes with given tasks (``Env.reset_to``): ``values`` maps a
+        task family to one value per key (``[n]``)."""
+        return self._started(jax.vmap(self.env.reset_to)(keys, values))
+
     def _started(self, states: State) -> State:
         """Fresh episodes with the wrapper's ``info`` entries of a reset."""
         return self._with_info(states, last_obs=states.obs, first=jnp.ones_like(states.reward),

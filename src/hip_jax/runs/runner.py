@@ -392,18 +392,33 @@ class Run:
         file is written. :class:`RunFolderError` when the folder has no checkpoint."""
         from hip_jax.report import latents
 
+        _, state, _ = self.restore_latest("record the latents from")
+        self._record_latents(state, jax.process_index() == 0)
+        return self.run_dir / latents.FILE_NAME
+
+    def restore_latest(self, why: str = "restore") -> tuple[int, object, object]:
+        """``(chunk, state, previous key)`` of the newest usable checkpoint (the corruption
+        fallback of resuming): the seed-batched state after chunk ``chunk``, and the key the
+        chunk started from (that of checkpoint ``chunk - 1``, or of the initial state; None when
+        that checkpoint is gone), from which ``training.evaluation.chunk_keys`` gives the chunk's
+        evaluation key. :class:`RunFolderError` when the folder has no checkpoint."""
         ckpt = Checkpointer(self.run_dir / run_folder.CHECKPOINTS,
                             max_to_keep=self.config.train.keep_checkpoints)
         try:
             if ckpt.latest_step() is None:
-                raise RunFolderError(f"run folder {self.run_dir} has no checkpoint to record "
-                                     "the latents from")
+                raise RunFolderError(f"run folder {self.run_dir} has no checkpoint to {why}")
+            ids = seed_ids(self.seeds, self.offset)
             init = self._jit(lambda i: jax.vmap(self.trainer.init)(keys_of(i)), "init")
-            _, state, _ = self._restore(ckpt, init, seed_ids(self.seeds, self.offset))
-            self._record_latents(state, jax.process_index() == 0)
+            start, state, _ = self._restore(ckpt, init, ids)
+            previous = None
+            if start == 1:  # Trainer.init's key chain: the last of split(key, 5)
+                previous = jax.vmap(lambda k: jax.random.split(k, 5)[4])(keys_of(ids))
+            elif start - 1 in ckpt.all_steps():
+                with contextlib.suppress(Exception):  # a damaged one: no run keys, not an error
+                    previous = ckpt.restore(start - 1, like=state)[0].key
         finally:
             ckpt.close()
-        return self.run_dir / latents.FILE_NAME
+        return start, state, previous
 
     @classmethod
     def from_folder(cls, run_dir, **kwargs) -> Run:

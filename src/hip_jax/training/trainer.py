@@ -115,6 +115,8 @@ class Trainer:
         count = t.eval_episodes
         self._reset_eval = flat_vmap(
             lambda keys: self._benv(keys.shape[0], False).reset_evaluation(keys, count))
+        self._reset_to = flat_vmap(
+            lambda keys, values: self._benv(keys.shape[0], False).reset_to(keys, values))
 
     def _benv(self, num: int, auto_reset: bool) -> BatchedEnv:
         """The batched wrapper for ``num`` environments, built once per size."""
@@ -194,11 +196,14 @@ class Trainer:
             step, (buffer, collector), jax.random.split(key, steps))
         return buffer, collector, dict(episodes=count.sum(), ret=ret.sum(), length=length.sum())
 
-    def evaluation_starts(self, key: jax.Array, num: int, tasks: str) -> State:
+    def evaluation_starts(self, key: jax.Array, num: int, tasks) -> State:
         """The first states of ``num`` evaluation episodes: ``tasks="random"`` draws them from
         ``key``; ``"fixed"`` gives the fixed set of ``TrainConfig.eval_tasks`` (key
         :data:`EVAL_SEED`, tasks spread over the task space; ``num`` must be
-        ``eval_episodes``), whatever ``key``."""
+        ``eval_episodes``), whatever ``key``; a dict (task family -> ``[num]`` values,
+        ``Env.reset_to``) gives episodes of those tasks, the rest drawn from ``key``."""
+        if isinstance(tasks, dict):
+            return self._reset_to(jax.random.split(key, num), tasks)
         if tasks == "random":
             return self._reset(jax.random.split(key, num))
         if tasks != "fixed" or num != self.config.train.eval_episodes:
@@ -209,7 +214,8 @@ class Trainer:
         return self._reset_eval(jax.random.split(base, num))
 
     def run_episodes(self, agent_state: AgentState | None, key: jax.Array, num: int,
-                     mode: str = "eval", trace: bool = False, tasks: str = "random"):
+                     mode: str = "eval", trace: bool = False, tasks="random",
+                     extras: tuple[str, ...] = ()):
         """``num`` whole episodes in parallel (no auto-reset), the policy acting from the first
         step: ``(returns [num], lengths [num] in agent steps)``. ``mode``: "eval" (posterior
         mean of ``l``, no noise), "explore", "random" (uniform actions) or "still" (zero
@@ -227,7 +233,9 @@ class Trainer:
         t). Row T, past every episode's end (one more
         step is run), holds the posterior of the final observations of the episodes that ran
         to the time limit, so the reward that arrives with them is predicted too
-        (:mod:`hip_jax.training.diagnostics`).
+        (:mod:`hip_jax.training.diagnostics`). ``extras`` (with ``trace``) adds ``"x_velocity"``
+        (the robot's forward velocity after step t; locomotion robots) and ``"qpos"`` (the joint
+        positions step t acts in, for videos).
         """
         if mode not in MODES:
             raise ValueError(f"run_episodes: mode={mode!r} is invalid: allowed one of {MODES}")
@@ -271,6 +279,10 @@ class Trainer:
             if trace:
                 record.update(alive=alive, reward=nxt.reward,
                               action_abs=jnp.mean(jnp.abs(action), -1))
+                if "x_velocity" in extras:
+                    record["x_velocity"] = nxt.info["x_velocity"]
+                if "qpos" in extras:
+                    record["qpos"] = env.data.qpos
             return (nxt, ps, alive_next), (reward, alive, record)
 
         init = (env, ps, jnp.ones((num,), jnp.float32))

@@ -114,6 +114,14 @@ class DMCEnv:
         len(tasks)``, so every task is played when ``count >= len(tasks)``."""
         return self.reset_to_task(jax.random.split(key)[1], jnp.asarray(index) % len(self.tasks))
 
+    def reset_to(self, key: jax.Array, values: dict) -> State:
+        """An episode of the skill ``values["skill"]`` (a task id, may be traced): the task of
+        ``python -m hip_jax.evaluate --tasks skill=...``, as :meth:`reset_evaluation` plays it."""
+        if set(values) != {"skill"}:
+            raise ValueError(f"task families {sorted(values)} are invalid for {self!r}: allowed "
+                             "['skill']")
+        return self.reset_to_task(jax.random.split(key)[1], values["skill"])
+
     def reset_to_task(self, key: jax.Array, task) -> State:
         """A new episode of task id ``task`` (int in [0, len(tasks)); traced values are clipped)."""
         if isinstance(task, (int, np.integer)) and not 0 <= task < len(self.tasks):

@@ -1,0 +1,135 @@
+"""``python -m hip_jax.evaluate``: a trained agent on tasks of one's choosing. Bad input (and
+``--video`` without an OpenGL backend, simulated) exits with code 2 before anything compiles; a
+target-velocity grid puts every commanded target in force (standing still scores -|target| per
+environment step on it), writes the table and the task-response picture, and renders its clips
+(this machine's kind has EGL: MuJoCo's renderer works headless). The fixed set's returns against
+the run's own log are checked in ``tests/test_runner.py`` (its finished runs)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from hip_jax import experiments
+from hip_jax.cli import evaluate
+from hip_jax.envs import locomotion
+from hip_jax.runs.runner import Run
+from hip_jax.training.evaluation import Tasks, parse_tasks
+
+PAIR = "halfcheetah_target_velocity_pair_inter"
+SEEDS = 2
+
+
+@pytest.fixture(scope="module")
+def pair_run(tmp_path_factory):
+    """One chunk of a tiny HiP-Dreamer run on the pair entry: a checkpoint, no done.json."""
+    folder = tmp_path_factory.mktemp("pair_hip")
+    Run(experiments.build(PAIR, "hip", "tiny"), SEEDS, folder, progress=False).execute(
+        max_chunks=1)
+    return folder
+
+
+def test_tasks_are_parsed_against_the_environment():
+    env = locomotion.make("halfcheetah", ("target_velocity", "actuator"), "inter")
+    assert parse_tasks(None, env) == Tasks() == parse_tasks("fixed", env)
+    assert parse_tasks("target_velocity=-2:2:5", env).values == (-2.0, -1.0, 0.0, 1.0, 2.0)
+    assert parse_tasks("target_velocity=3", env).values == (3.0,)  # outside the range: allowed
+    assert parse_tasks("actuator=0,5", env).label(1) == "actuator=5"
+    for bad, needle in [("mass=1:2:3", "'mass' is invalid"),
+                        ("target_velocity=1:x:3", "low:high:n"),
+                        ("target_velocity=0:1:0", "n >= 1"), ("actuator=6", "0..5"),
+                        ("target_velocity", "family=low:high:n"),
+                        ("target_velocity=nan", "finite")]:
+        with pytest.raises(ValueError, match=needle):
+            parse_tasks(bad, env)
+
+
+def _forbid_compiling(monkeypatch):
+    def forbidden(*a, **k):
+        raise AssertionError("something was evaluated before the input was rejected")
+
+    monkeypatch.setattr(evaluate, "evaluate", forbidden)
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("missing", "is not a folder"), ("empty", "neither a run folder"),
+    ("no_checkpoint", "has no checkpoint"), ("family", "family 'wind' is invalid"),
+    ("range", "target_velocity=low:high:n"), ("seeds", "--seeds '7'"),
+    ("episodes", "--episodes=0")])
+def test_bad_input_exits_2_before_compiling(case, needle, pair_run, tmp_path, capsys,
+                                            monkeypatch):
+    _forbid_compiling(monkeypatch)
+    folder, extra = pair_run, []
+    if case == "missing":
+        folder = tmp_path / "nothing"
+    elif case == "empty":
+        folder = tmp_path
+    elif case == "no_checkpoint":
+        folder = tmp_path / "copy"
+        folder.mkdir()
+        (folder / "config.json").write_text((pair_run / "config.json").read_text())
+    extra = {"family": ["--tasks", "wind=0:1:2"], "range": ["--tasks", "target_velocity=0:2"],
+             "seeds": ["--seeds", "7"], "episodes": ["--episodes", "0"]}.get(case, [])
+    assert evaluate.main([str(folder), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and needle in err and "Traceback" not in err, err
+
+
+def test_a_target_velocity_grid_puts_each_target_in_force_and_renders(pair_run, tmp_path,
+                                                                      capsys):
+    out = tmp_path / "eval"
+    assert evaluate.main([str(pair_run), "--tasks", "target_velocity=0:3:4", "--episodes", "2",
+                          "--out", str(out), "--video"]) == 0
+    assert "keys folded from the checkpoint" in capsys.readouterr().out
+    with open(out / "evaluation.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == SEEDS * 4 * 2
+    commanded = np.asarray([float(r["commanded"]) for r in rows])
+    np.testing.assert_array_equal(commanded[:8], np.repeat([0.0, 1.0, 2.0, 3.0], 2))
+    # standing still on those episodes: about -|target| per env step of the 40 (no control cost)
+    still = np.asarray([float(r["still"]) for r in rows])
+    np.testing.assert_allclose(still, -40.0 * commanded, atol=4.0)
+    for r in rows:
+        assert r["task"] == f"target_velocity={float(r['commanded']):g}"
+        assert np.isfinite(float(r["velocity"])) and np.isfinite(float(r["returns"]))
+        assert len(r["latent"].split()) == experiments.build(PAIR, "hip", "tiny").agent.\
+            latent_task_size  # HiP-Dreamer's posterior mean of l
+        assert float(r["return_minus_still"]) == pytest.approx(
+            float(r["returns"]) - float(r["still"]))
+    table = (out / "evaluation.md").read_text()
+    assert table.count("| hip | target_velocity=") == 4 and "x-velocity" in table
+    assert (out / "task_response.png").stat().st_size > 10_000
+    assert json.loads((pair_run / "config.json").read_text())  # the run folder is untouched
+    # the videos: one clip per task (the first seed's first episode) and the side-by-side one,
+    # 20 frames (agent steps) of 240 x 320, moving
+    import imageio.v2 as imageio
+
+    videos = out / "videos"
+    names = sorted(p.name for p in videos.iterdir())
+    assert names == sorted(f"{n}.{ext}" for ext in ("mp4", "gif") for n in (
+        "hip_target_velocity0", "hip_target_velocity1", "hip_target_velocity2",
+        "hip_target_velocity3", "side_by_side"))
+    clip = np.stack(imageio.mimread(videos / "hip_target_velocity2.mp4", memtest=False))
+    assert clip.shape == (20, 240, 320, 3)
+    assert clip[:, 20:].std() > 5.0  # not a constant picture
+    assert np.abs(clip[-1, 20:].astype(float) - clip[0, 20:]).mean() > 0.1  # the scene moves
+    side = np.stack(imageio.mimread(videos / "side_by_side.mp4", memtest=False))
+    assert side.shape == (20, 240, 4 * 320, 3)
+    assert np.stack(imageio.mimread(videos / "side_by_side.gif")).shape[:3] == (20, 120, 640)
+
+
+def test_video_without_an_opengl_backend_exits_2(pair_run, tmp_path, capsys, monkeypatch):
+    import mujoco
+
+    def no_gl(*a, **k):
+        raise mujoco.FatalError("gladLoadGL error")
+
+    _forbid_compiling(monkeypatch)
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    assert evaluate.main([str(pair_run), "--video", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: MuJoCo cannot render here (MUJOCO_GL=") and "Traceback" not in err
+    assert "gladLoadGL" in err
