@@ -95,32 +95,7 @@ class TrainConfig:
     """The schedule of Algorithm 1 (Appendix B.2), counted in environment steps as in Dreamer v1,
     and the run's bookkeeping.
 
-    An *epoch* is ``train_steps * num_envs`` updates, then ``epoch_steps`` environment steps of
-    collection in every environment (the environments are reset when their episode ends, so
-    episodes run on across epochs). With the defaults (1 environment, 100 updates per 1,000
-    steps) this is Dreamer v1's train ratio, whatever the length of the episodes.
-
-    num_envs: environments per seed (1 reproduces the paper). train_steps: C, gradient updates
-    per epoch and environment. epoch_steps: environment steps per environment per epoch, 0 =
-    the episode length. seed_steps: environment steps of uniformly random actions, all
-    environments together, before the first update (Dreamer v1's prefill: 5,000 = 5 episodes of
-    1,000). env_steps: the budget of environment steps (action repeat included, prefill
-    included); the run ends with the epoch that reaches it. eval_every: epochs between
-    evaluations (one compiled chunk). eval_episodes: X whole episodes, run in parallel, the
-    policy acting from the first step. eval_tasks: ``"fixed"`` (the same evaluation episodes
-    for every agent, seed and evaluation: fixed keys, and the tasks spread over the task space,
-    ``Env.reset_evaluation``: target velocities at evenly spaced quantiles of their range, every
-    DMC task in turn) or ``"random"`` (fresh draws from the run's key at every evaluation).
-    context_warmup: the first ``context_size`` agent steps
-    of every *collected* episode use uniform random actions (the paper's "initial context
-    chunk collected using random actions"); off by default because robots that fall (Hopper,
-    Walker2d) end 96-99% of their episodes within those 20 random actions, so their collected
-    data would never show the policy at work; evaluation never takes random actions.
-    episode_length: environment steps per episode, 0 = the environment's (1,000).
-    replay_steps: replay capacity in rows (agent steps plus one row per episode start) per
-    environment, 0 = the whole run's. checkpoint_every: chunks between checkpoints (a run
-    stopped by SIGTERM or SIGINT checkpoints the chunk it stops at too); keep_checkpoints: how
-    many are kept, at least 2, so that a damaged latest one falls back to the one before.
+    Every field, with its meaning: ``docs/options.md`` ("TrainConfig").
     """
 
     num_envs: int = 1

@@ -1,54 +1,6 @@
 """HalfCheetah-v5, Hopper-v5 and Walker2d-v5 on MJX, with the paper's perturbations (Appendix C).
 
-The semantics are Gymnasium v5's (``gymnasium/envs/mujoco/*_v5.py``), with the model files loaded
-from the installed ``gymnasium`` package (``half_cheetah.xml``, ``hopper.xml``,
-``walker2d_v5.xml``: timestep and integrator as they are; solver iterations below):
-
-===============  ==========  ===========================  ==================================
-robot            frame skip  observation                  reward per environment step
-===============  ==========  ===========================  ==================================
-``halfcheetah``  5 (0.05 s)  ``qpos[1:]``, ``qvel`` (17)   ``v_x - 0.1 |a|^2``
-``hopper``       4 (0.008)   ``qpos[1:]``, ``clip(qvel,   ``v_x + healthy - 1e-3 |a|^2``
-                             -10, 10)`` (11)
-``walker2d``     4 (0.008)   as Hopper (17)               ``v_x + healthy - 1e-3 |a|^2``
-===============  ==========  ===========================  ==================================
-
-``v_x = (qpos[0] after - qpos[0] before) / dt``; ``healthy`` is 1 while healthy, evaluated after
-the step: Hopper ``qpos[1] > 0.7``, ``|qpos[2]| < 0.2`` and every entry of
-``concat(qpos, qvel)[2:]`` in (-100, 100); Walker2d ``0.8 < qpos[1] < 2`` and ``|qpos[2]| < 1``.
-An unhealthy state terminates the episode (``done``); HalfCheetah never terminates. ``truncated``
-is set at the ``episode_length``-th step (1000). Reset noise: HalfCheetah ``qpos0 + U(-0.1, 0.1)``
-and ``0.1 * N(0, 1)`` velocities; Hopper and Walker2d ``U(-5e-3, 5e-3)`` on both. The control cost
-uses the action as given (MuJoCo clamps ``ctrl`` to [-1, 1]; so does Gymnasium).
-
-``target_velocity`` (the objective change of Appendix C.2) replaces the forward term ``v_x`` by
-``-|v_x - v_target|``; the healthy reward, the control cost and the termination stay.
-
-``reset`` computes the kinematics of the new state (``mjx.kinematics`` and ``mjx.com_pos``: body,
-geom and site poses, centres of mass), not a whole ``mjx.forward``: the observation needs only
-``qpos`` and ``qvel``, the next ``step`` recomputes everything, and a forward pass would double
-the compile time and the cost of auto-resets. Contacts, forces and accelerations in ``data`` are
-those of the first ``step``.
-
-A diverged physics state ends the episode: a NaN, an infinity or a value above 1e10 (MuJoCo's
-``mjMAXVAL``, the bound of ``mj_checkPos/Vel/Acc``) in ``qpos``, ``qvel`` or ``qacc``, or a
-non-finite observation or reward, sets ``done`` and ``info["nan"]`` to 1, the observation to
-zeros and the reward to 0.
-``info`` holds ``task`` (the oracle vector), ``nan`` and ``x_velocity``.
-
-Solver options (``make(..., solver_iterations=, ls_iterations=, eulerdamp=)``,
-:mod:`hip_jax.envs.solver`) are set on the ``MjModel`` before ``mjx.put_model``:
-``opt.iterations`` (Newton solver iterations), ``opt.ls_iterations`` (line-search iterations per
-solver iteration; under ``vmap`` MJX runs all of them at every solver iteration) and MuJoCo's
-``mjDSBL_EULERDAMP`` flag (``eulerdamp=False`` sets it: joint damping is then integrated
-explicitly; only the Euler integrator reads it, so it changes HalfCheetah only, Hopper and
-Walker2d use RK4). 0 (the default) takes the robot's entry of :data:`SOLVER_DEFAULTS`
-(HalfCheetah 5/2, Hopper 4/2, Walker2d 5/2); ``solver_iterations=100, ls_iterations=50``
-(:data:`GYMNASIUM_SOLVER`, MuJoCo's defaults, which the model files keep) is Gymnasium's exact
-setting. The defaults were chosen with ``benchmarks/solver_deviation.py``
-(``benchmarks/RESULTS.md``, "MJX solver settings"): the fastest settings whose one-step deviation
-from Gymnasium v5 stays within the equivalence test's 1e-4 (``tests/test_envs_locomotion.py``);
-:data:`SOLVER_FAST` lists faster settings that exceed it, with their measured deviations.
+Described in full in ``docs/environments.md`` ("The locomotion robots").
 """
 
 from __future__ import annotations

@@ -1,36 +1,6 @@
 """The batched training wrapper: E environments, action repeat R, auto-reset, in one jitted call.
 
-    benv = wrap(env, num_envs=E, action_repeat=R)      # or num_envs=(S, E): a batch shape
-    state = benv.reset(key)                            # leaves [E, ...]
-    state = benv.step(state, action)                   # action [E, action_size]
-
-One agent step applies the action R times (Dreamer's action repeat). Rewards are summed over the
-repeats; once an environment finishes (``done``, ``truncated`` or ``info["nan"]``) inside the
-repeat, its later repeats are skipped (the state is kept, nothing more is added to the reward).
-``episode_length`` is in agent steps: ``ceil(env.episode_length / R)`` (500 for 1000 steps and
-R = 2).
-
-The returned state describes the agent step just taken: ``reward`` (the sum), ``done``,
-``truncated`` and ``info["nan"]`` belong to that transition, ``info["last_obs"]`` is its final
-observation and ``info["step_task"]`` the oracle task vector in force when that observation and
-reward were produced (the one of its last environment step; ``info["task"]`` is the one in force
-from now on, which differs after an intra-episode change at the end of the step). With
-``auto_reset=True`` every finished environment is then reset at once, alone, with its own key
-(new perturbation values, new reset noise): ``obs``, ``data``, ``params``, ``step`` and
-``info["task"]`` are those of the new episode and ``info["first"]`` is 1 (the other ``info``
-entries still describe the transition). A trainer
-stores the transition ``(obs_t, a_t, reward, info["last_obs"], done)`` and starts a new episode
-where ``info["first"]`` is 1; without a reset ``last_obs == obs``. ``reset`` returns states with
-``info["first"] = 1``.
-
-With ``auto_reset=False`` (fixed-length collection: the trainer calls ``reset`` itself) a finished
-environment is frozen: its state no longer changes, its reward is 0 and its flags stay set.
-
-The physics is vmapped once over the flattened batch (``prod(num_envs)`` environments): nested
-vmaps of MJX have crashed on contact-rich models, so batch seeds x environments with
-``num_envs=(S, E)`` rather than vmapping this wrapper over seeds (which works, but nests).
-The reset of finished environments runs under a ``lax.cond`` on "any finished", so steps in
-which no episode ends cost no reset (under an outer vmap the cond becomes a select).
+Described in full in ``docs/environments.md`` ("The batched wrapper").
 """
 
 from __future__ import annotations

@@ -1,47 +1,6 @@
 """Every hip_jax environment as a ``brax.envs.Env``, for Brax's training agents and wrappers.
 
-    env = brax_env("halfcheetah_target_velocity_pair_inter", episode_length=500)
-    train_env = brax.envs.wrappers.training.wrap(env, episode_length=env.episode_length)
-    with brax_training_compat():  # Brax 0.14.2's agents on JAX 0.10 (below)
-        make_policy, params, metrics = brax.training.agents.sac.train.train(env, ...)
-
-``name`` and the overrides are those of :mod:`hip_jax.interfaces.named` (an environment or an
-experiment; the command line's validation). One Brax step is one environment step (frame skip
-included): action repeat is the wrapper's (``wrap(action_repeat=)``).
-
-The Brax state: ``pipeline_state`` is the native :class:`hip_jax.envs.base.State` (physics,
-perturbation parameters in force, the environment's own key and step counter), ``obs`` its
-observation (with ``task_in_obs=True`` followed by the oracle task vector: the model-free
-Oracle), ``reward`` its reward, ``done`` its termination (a fallen robot, or a diverged physics
-state: native ``done``); the time limit is the wrapper's ``EpisodeWrapper``, so give it
-``env.episode_length``. (The native ``truncated`` flag is not reported: as ``done`` it would be
-a termination to Brax's agents, which stop bootstrapping there; the wrapper's
-``info["truncation"]`` keeps the bootstrap.) ``info["task"]`` is the oracle task
-vector in force from this state on (native ``info["task"]``); ``metrics`` holds the native
-per-step scalars (``nan``, and for the Gymnasium robots ``x_velocity``), which Brax's wrappers
-sum per episode (``eval/episode_x_velocity``). Perturbations and schedules run inside the native
-step as always: ``inter`` values are drawn at every reset, ``intra`` values also every
-``period`` steps. They are this suite's randomisation: Brax's ``randomization_fn`` (which
-rewrites a Brax ``System``) does not apply, there is none.
-
-Auto-reset. Brax's ``AutoResetWrapper`` restarts a finished environment from
-``info["first_pipeline_state"]`` and ``info["first_obs"]``, which it stores at reset, so every
-later episode would replay the first one: the same initial state and the same perturbation
-values, no ``inter`` schedule at all. Under that wrapper (those keys present in ``info``) this
-step therefore also computes a fresh reset and writes it there, from the key the native batched
-wrapper uses (``split(key)[1]`` of the finished state, :class:`hip_jax.envs.wrappers.BatchedEnv`),
-so the episode after an auto-reset is the one :func:`hip_jax.envs.wrap` starts. The reset costs
-its kinematics at every step (under ``vmap`` a ``lax.cond`` would run both branches anyway).
-Brax's wrapper replaces only ``obs`` and ``pipeline_state``: at the step that ends an episode,
-``reward``, ``done``, ``metrics`` and ``info`` (``info["task"]`` included) still describe the
-finished episode, and the new episode's task is ``pipeline_state.info["task"]`` (and part of
-``obs`` with ``task_in_obs``).
-
-Brax 0.14.2's training agents (``sac.train``, ``ppo.train``, ``apg.train``) call
-``jax.device_put_replicated``, which the pinned JAX 0.10 no longer has (google/brax issue 671:
-"jax.device_put_replicated is deprecated, use jax.device_put instead"). Run them inside
-:func:`brax_training_compat`, which supplies the replacement that JAX's pmap migration guide
-gives, for the duration of the ``with`` block only.
+Described in full in ``docs/interfaces.md`` ("The Brax interface").
 """
 
 from __future__ import annotations

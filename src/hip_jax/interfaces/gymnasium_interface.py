@@ -1,38 +1,6 @@
 """Every hip_jax environment as a Gymnasium 1.x environment: NumPy in and out, compiled once.
 
-    envs = gymnasium_vector_env("halfcheetah_target_velocity_pair_inter", 16, episode_length=500)
-    obs, info = envs.reset(seed=0)                     # obs [16, 17], info["task"] [16, 1]
-    obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
-
-    env = gymnasium_env("hopper", perturbations=("mass",), schedule="inter")
-    obs, info = env.reset(seed=0)
-
-``name`` and the overrides are those of :mod:`hip_jax.interfaces.named` (an environment or an
-experiment; the command line's validation). One step is one environment step (frame skip
-included). Spaces: observations ``Box(-inf, inf, (observation_size,), float32)`` (with
-``task_in_obs=True`` the oracle task vector is appended: the model-free Oracle), actions a
-float32 ``Box`` of the actuators' control range (Gymnasium's MuJoCo environments' own; [-1, 1]
-for every robot and DMC domain here). ``terminated`` is the native ``done`` (a fallen robot or a
-diverged physics state), ``truncated`` the native ``truncated`` (the ``episode_length``-th step).
-``info["task"]`` is the oracle task vector in force for the returned observation; the native
-per-step scalars (``x_velocity``, ``nan``) are passed on too.
-
-Seeds. ``reset(seed=s)`` starts from the JAX key ``PRNGKey(s)``: the single environment's
-episode is the native ``env.reset(PRNGKey(s))``, the vector environment's ``num_envs`` episodes
-are those of ``hip_jax.envs.wrap(env, num_envs).reset(PRNGKey(s))`` (one key of
-``split(PRNGKey(s), num_envs)`` each); a list of ``num_envs`` seeds gives environment ``i`` the
-key ``PRNGKey(seed[i])`` (and leaves ``np_random`` as it was). ``reset()`` without a seed draws
-one from ``np_random`` (seeded by the last reset with an int seed, as Gymnasium asks).
-
-The vector environment autoresets in Gymnasium's default ``AutoresetMode.NEXT_STEP``
-(``metadata["autoreset_mode"]``): the step that ends an episode returns its last observation,
-and the next call to ``step`` ignores that environment's action and returns the first
-observation of a new episode with reward 0 and both flags False. The new episode is the one the
-native batched wrapper would start (``hip_jax.envs.wrap``: key ``split(key)[1]`` of the finished
-state; new perturbation values under ``inter`` and ``intra``).
-
-Each environment compiles two programs, at its first reset and step (fixed shapes: every later
-call reuses them); a step moves its outputs to NumPy in one transfer. ``render`` is not provided.
+Described in full in ``docs/interfaces.md`` ("The Gymnasium interface").
 """
 
 from __future__ import annotations

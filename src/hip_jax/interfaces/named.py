@@ -2,29 +2,7 @@
 interfaces (:mod:`~hip_jax.interfaces.brax_interface`,
 :mod:`~hip_jax.interfaces.gymnasium_interface`) build.
 
-    env = make("halfcheetah_target_velocity_pair_inter", episode_length=500)
-    env = make("hopper", perturbations=("mass",), schedule="intra", period=100)
-
-``name`` is an environment of :func:`hip_jax.envs.names` (the nominal robot or DMC task, unless
-the overrides add perturbations) or an experiment of :func:`hip_jax.experiments.names` (its
-entry's environment, perturbations, schedule, period, ranges and levels: the environment its
-training runs see). Environment names are looked up first, so they work without the registry's
-TOML files; the names that are both (``halfcheetah``, ``cheetah_4``, ...: the entries of the
-stationary references and the DMC benchmarks) denote the same environment
-(``tests/test_envs_named.py`` checks it).
-
-``overrides`` are the command line's ``key=value`` overrides of the environment:
-:data:`OPTIONS` (``env.`` / ``train.`` prefixes accepted). A value is a Python value
-(``period=100``, ``perturbations=("wind", "mass")``, ``ranges={"wind": (-5, 5)}``,
-``eulerdamp=False``) or the command line's text (``ranges="wind:-5:5"``). Each is written as
-that text and applied by :func:`hip_jax.experiments.apply_overrides`, and the environment is
-built from the result as the trainer builds it, so a bad name, key or value raises the
-``ValueError`` whose message ``python -m hip_jax.run`` prints before it exits with code 2.
-``action_repeat`` is not an option: it belongs to the training loop's wrapper
-(``brax.envs.wrappers.training.wrap(action_repeat=)``, ``hip_jax.envs.wrap``), and every
-interface here steps one environment step at a time.
-``episode_length`` (environment steps, default 1,000) is the training presets' ``train.
-episode_length`` (the ``smoke`` preset's 500): the step at which ``truncated`` is set.
+Described in full in ``docs/interfaces.md`` ("Names and overrides").
 """
 
 from __future__ import annotations

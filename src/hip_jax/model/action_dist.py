@@ -1,29 +1,7 @@
 """The actor's action distributions (paper section 3.3 uses Dreamer v1's; DreamerV2's and
 DreamerV3's are options, ``AgentConfig.actor_dist``).
 
-Each distribution is given by the actor's two raw outputs per action dimension, ``x`` (mean) and
-``y`` (spread), turned into ``(mean, std)`` by :func:`parameters`:
-
-- ``"tanh_normal"`` (Dreamer v1; danijar/dreamer ``models.py``, ``ActionDecoder`` with
-  ``dist='tanh_normal'``, ``init_std=5``, ``mean_scale=5``, ``min_std=1e-4``): a Normal
-  ``N(mean, std)`` of the pre-tanh action ``u`` with ``mean = mean_scale * tanh(x / mean_scale)``
-  and ``std = softplus(y + softplus^-1(init_std)) + min_std``; the action is ``tanh(u)``.
-- ``"trunc_normal"`` (DreamerV2; danijar/dreamerv2 ``common/nets.py`` ``DistLayer`` with
-  ``dist='trunc_normal'``, ``min_std=0.1``, ``init_std=0``, and ``common/dists.py``
-  ``TruncNormalDist(clip=1e-6)``): ``N(tanh(x), std)`` truncated to [-1, 1] with
-  ``std = 2 * sigmoid(y / 2) + 0.1``, in (0.1, 2.1); samples are clipped to
-  ``[-1 + 1e-6, 1 - 1e-6]`` with a straight-through gradient, as there.
-- ``"bounded_normal"`` (DreamerV3; danijar/dreamerv3 ``embodied/jax/heads.py``
-  ``Head.bounded_normal`` with ``configs.yaml`` ``policy: {minstd: 0.1, maxstd: 1.0}``):
-  ``N(tanh(x), std)`` with ``std = (1 - 0.1) * sigmoid(y + 2) + 0.1``, in (0.1, 1); the sample is
-  unbounded and is clipped to [-1, 1] where it acts (DreamerV3 clips in its environment
-  wrapper): in the environment and in imagination. Its log-probability and entropy are those
-  of the unclipped Normal.
-
-Every sample is reparameterised and returns ``(action, raw)``: the action that acts (in
-[-1, 1]) and the raw value the log-probability is computed from (the pre-tanh ``u`` of the
-tanh-Normal, where ``atanh(action)`` would lose all precision near the bounds; the unclipped
-sample of the bounded Normal; the action itself for the truncated Normal).
+Described in full in ``docs/design.md`` ("The actor's distributions").
 """
 
 from __future__ import annotations

@@ -1,23 +1,7 @@
 """DreamerV3's output transforms: symlog / symexp and two-hot regression (Hafner et al. 2023,
 "Mastering Diverse Domains through World Models", Sec. 2 "Robust predictions"), pure functions.
 
-- :func:`symlog`, :func:`symexp`: ``sign(x) log(1 + |x|)`` and its inverse (DreamerV3
-  ``embodied/jax/nets.py`` ``symlog``, ``symexp``). With ``AgentConfig.symlog_obs`` the
-  observation encoder reads ``symlog(o)`` and the decoder regresses ``symlog(o)`` with a squared
-  error summed over the observation's dimensions (``dreamerv3/rssm.py`` ``Encoder``
-  ``symlog: True``, ``Decoder`` output ``symlog_mse``; ``embodied/jax/outs.py`` ``MSE(pred,
-  symlog)``).
-- Two-hot regression (``AgentConfig.reward_dist`` / ``value_dist`` ``"symexp_twohot"``): the
-  head outputs logits over ``n`` fixed bins, the target is encoded as the two-hot vector of its
-  two neighbouring bins (weights by linear interpolation, :func:`twohot_encode`), the loss is
-  the cross-entropy :func:`twohot_nll` and the prediction the expected value
-  :func:`twohot_mean`. The bins are DreamerV3's ``symexp_twohot`` layout
-  (``embodied/jax/heads.py`` ``Head.symexp_twohot``, ``configs.yaml`` ``rewhead``/``value``
-  ``bins: 255``): ``symexp`` of ``(n + 1) / 2`` points evenly spaced in [-20, 0], mirrored
-  (:func:`twohot_bins`), so the bins are dense near 0 and reach +-symexp(20) = +-4.9e8, and the
-  targets are encoded as they are (``outs.TwoHot`` without squash). DreamerV3's first release
-  (commit ec526b9, ``jaxutils.DiscDist``, ``symlog_disc``) placed the bins evenly in symlog
-  space instead; not built here.
+Described in full in ``docs/design.md`` ("DreamerV3's heads").
 """
 
 from __future__ import annotations

@@ -1,23 +1,7 @@
 """Building blocks: MLPs, the heads of Dreamer v1, the diagonal Gaussian, gradient clipping,
 and an orthogonal initialiser without LAPACK (for the GRU).
 
-Neither ``distrax`` nor TensorFlow Probability is a dependency: the diagonal-Gaussian formulas
-used by the HiP-RSSM are written out here, the actor's distributions in
-:mod:`hip_jax.model.action_dist` (both tested against closed forms). All networks are MLPs
-with ELU activations, as Dreamer v1 uses for proprioceptive inputs; with DreamerV3's options
-(``AgentConfig.norm``, ``activation``) every hidden dense layer is followed by a LayerNorm or
-RMSNorm (eps 1e-4, DreamerV3 ``embodied/jax/nets.py`` ``Norm``) and SiLU (``nets.MLP``:
-``Linear``, ``Norm``, ``act``), and the scalar heads may regress by two-hot
-(:mod:`hip_jax.model.heads`) from a zero-initialised output layer (``outscale: 0.0``).
-
-Mixed precision (``AgentConfig.compute_dtype="bfloat16"``) follows DreamerV3's recipe (Hafner
-et al. 2023, "Mastering Diverse Domains through World Models"; its code's ``compute_dtype:
-bfloat16``): parameters stay float32 and every dense layer casts its inputs and parameters to
-bfloat16 for the matmul (``nn.Dense(dtype=bfloat16, param_dtype=float32)``); the outputs that
-parameterise a distribution or enter a loss are cast back to float32 (:func:`to_float32`), so
-softplus / std, log-probabilities, KLs, returns, losses, gradients and optimiser states are
-float32. No loss scaling: bfloat16 has float32's exponent range. ``dtype=None`` (the float32
-default) builds exactly the layers of a plain ``nn.Dense`` and adds no cast.
+Described in full in ``docs/design.md`` ("Networks").
 """
 
 from __future__ import annotations

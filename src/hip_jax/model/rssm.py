@@ -1,35 +1,6 @@
 """The HiP-RSSM world model (paper section 3.2, figure 2), built on Dreamer v1's RSSM.
 
-State s_t = (h_t, z_t): a deterministic GRU path h_t and a Gaussian stochastic state z_t. The task
-input ``l`` (the latent task, the oracle task vector, or nothing) enters
-
-- the transition  p(s_t | s_{t-1}, a_{t-1}, l)   (:meth:`WorldModel.img_step`),
-- the posterior   q(s_t | s_{t-1}, a_{t-1}, o_t, l) (:meth:`WorldModel.obs_step`),
-- the observation decoder p(o_t | s_t, l) and the reward model p(r_t | s_t, l),
-- with ``pcont=True``, the continuation model p(gamma_t | s_t, l) (Dreamer v1's ``pcont``).
-
-The set encoder (:class:`hip_jax.model.task_inference.TaskInference`) is a submodule of the world
-model when ``task_source="inferred"``, so it is trained end to end through the ELBO (eq. 1,
-Appendix A).
-Observation encoder and decoder are ELU MLPs (proprioceptive inputs). Stochastic std is
-``softplus(x) + min_std``.
-
-DreamerV3's options (``AgentConfig``; every default is Dreamer v1's): ``latent="categorical"``
-makes z_t ``stoch_size`` one-hot categoricals (:mod:`hip_jax.model.categorical`, the state a
-:class:`~hip_jax.model.categorical.CategoricalState`); ``norm`` / ``activation`` change every
-hidden layer, the GRU's input layer (``img_in``) included; ``symlog_obs`` and the two-hot
-reward head change the reconstruction terms; ``kl_loss="split"`` the KL
-(:mod:`hip_jax.model.kl`). The task input ``l`` enters the same networks either way.
-
-Precision and fusion (``AgentConfig.compute_dtype``, ``unroll``): with ``"bfloat16"`` every
-dense layer of the cell, the GRU, encoder, decoder and heads computes in bfloat16 with float32
-parameters (:mod:`hip_jax.model.networks`); the distribution layers' outputs are cast to float32
-before the softplus, and the state carried from step to step (mean, std, sample, GRU state) is
-float32. ``unroll`` is passed to the ``lax.scan`` of :func:`observe` and :func:`imagine`.
-
-Data convention (Dreamer v1): ``action[t]`` is the action taken just before ``obs[t]``; the
-posterior at row t is ``obs_step(s_{t-1}, action[t], obs[t], task[t])``; sequences start from the
-zero state. Arrays are batch-major ``[B, L, ...]`` at the boundary, time-major inside scans.
+Described in full in ``docs/design.md`` ("The HiP-RSSM").
 """
 
 from __future__ import annotations

@@ -1,24 +1,6 @@
 """Aggregate statistics over seeds, with stratified bootstrap confidence intervals.
 
-The paper (Section 4) reports returns over 10 seeds; following Agarwal et al. (2021, "Deep RL at
-the edge of the statistical precipice", the ``rliable`` library) we summarise seeds by the
-interquartile mean (IQM) with 95% stratified-bootstrap percentile confidence intervals, and also
-give the mean and the median.
-
-Conventions:
-- ``scores`` is ``[seeds]`` or ``[seeds, tasks]``. The point statistics are taken over all
-  ``seeds x tasks`` scores flattened (rliable's ``aggregate_iqm``: ``scipy.stats.trim_mean(x,
-  0.25)`` on the flattened array; for the mean this equals rliable's mean of task means).
-- The IQM is ``scipy.stats.trim_mean(x, 0.25)``: it drops ``floor(0.25 n)`` scores at each end and
-  averages the rest. That is the middle 50% exactly when ``n`` is a multiple of 4; otherwise a
-  little more than 50% is kept (``n = 10`` keeps 6), with no fractional weighting of the boundary
-  scores. This is what rliable computes, so numbers are comparable with papers using it.
-- The median is the median of the flattened scores (rliable's ``aggregate_median`` is the median of
-  per-task means, which for one task collapses to the mean; here one experiment is one task).
-- Bootstrap: each task's column of seeds is resampled with replacement independently (stratified
-  by task), ``reps`` times; the CI is the ``(1 - confidence) / 2`` and ``(1 + confidence) / 2``
-  percentiles of the statistic over the resamples (percentile method). ``seed`` is an int or a
-  ``numpy.random.Generator``; the same seed gives the same interval.
+Described in full in ``docs/design.md`` ("Statistics over seeds").
 """
 
 from __future__ import annotations

@@ -1,29 +1,6 @@
 """2-D t-SNE projections of latent task and latent state trajectories (paper, appendix C.6).
 
-The paper's appendix "Latent Space Visualizations" (C.6 in its source, label
-``appen:latent_state_task_space_visualizations``; Figure 5) records, during evaluation across
-tasks, the posterior latent states (deterministic ``h`` and stochastic ``s`` concatenated) and
-the latent task ``l`` of the task-inference agent, and projects each with t-SNE (van der Maaten
-& Hinton, 2008), colouring points by task: side by side, the task-inference Dreamer's latent
-task space and latent state space, and the latent state spaces of the vanilla and oracle
-Dreamers.
-
-- :func:`tsne_projection`: ``[N, D] -> [N, 2]`` with scikit-learn's ``TSNE`` (PCA init).
-- :func:`plot_latents`: one scatter plot coloured by label, written to a PNG.
-- :func:`latent_space_figure`: the appendix-C.6 row of panels from arrays of ``h``, ``s``, ``l``.
-- :func:`save_latents`, :func:`load_latents`: the file ``RUN_DIR/latents.npz`` that a run
-  writes at its end (:meth:`hip_jax.runs.runner.Run.execute`, through
-  :meth:`hip_jax.training.trainer.Trainer.record_latents`): ``eval_episodes`` evaluation
-  episodes of the trained agent, for every seed, one row per valid step (see :func:`save_latents`).
-- ``python -m hip_jax.latents RUN_DIR [OTHER_RUN_DIR ...] [--seed K] [--out PNG]``
-  draws the panels of ``RUN_DIR/latents.npz`` (one seed: the run's first by default) into
-  ``RUN_DIR/latents.png``; other run folders of the same experiment (e.g. the vanilla and oracle
-  runs of a sweep) add their latent state spaces, as in Figure 5. Points are coloured by the
-  DMC skill (``task_id``) when the environment is a multi-task one, else by the first entry of
-  the task vector, else by episode. A missing folder or file prints ``error: ...`` and exits
-  with code 2.
-
-Host-side NumPy only: pass arrays fetched from the device (``jax.device_get``).
+Described in full in ``docs/design.md`` ("Latent-space figures").
 """
 
 from __future__ import annotations

@@ -1,33 +1,6 @@
 """Learning curves, per-seed summary and final-performance table of a run or a sweep.
 
-``python -m hip_jax.plot DIR [--out FILE] [--at-step N|common]`` reads every
-``seed_<k>/metrics.jsonl`` below ``DIR`` and writes, next to ``FILE`` (default
-``DIR/curves.png``), with "final" meaning each seed's last evaluation (with ``--at-step``: its
-last at or before N env steps; ``common``: the largest step every seed of every agent reached):
-
-- ``curves.png``: evaluation return vs environment steps, one line per agent, the IQM over seeds
-  with its 95% stratified-bootstrap band (:mod:`hip_jax.report.analysis`; the paper's Section 4
-  curves average 10 seeds);
-- ``summary.csv``: one row per (agent, seed): epochs logged, env steps, final and best evaluation
-  return, and at the final evaluation the return of standing still on the same episodes
-  (``eval_return_still``), the task diagnostics ``task_r2`` (HiP-Dreamer) and the reward
-  model's error ``eval_reward_mse``, the policy's mean |action| ``eval_action_abs`` (empty where
-  a run did not log them) and, for environments with task levels (target velocities, DMC
-  skills), the final return, standing-still return and mean |action| of each level
-  (``final_eval_return[LEVEL]`` ...);
-- ``final_table.md``: IQM, mean and median of the seeds' final evaluation returns with 95% CIs,
-  the mean final ``task_r2`` and ``eval_reward_mse`` per agent, the standing-still return, and
-  the final return and mean |action| per task level against standing still on that level.
-
-The curves carry the standing-still reference (zero actions on the evaluation episodes, the
-mean over every logged ``eval_return_still``) as a dashed line.
-
-``DIR`` is a run folder (``DIR/seed_<k>/metrics.jsonl``; the agent is named after the folder) or
-any folder above run folders, e.g. a sweep (``DIR/<agent>/seed_<k>/...``; agents are named by
-their path relative to ``DIR``). A metrics file is one JSON object per line with at least
-``env_steps`` and ``eval_return`` (a number, or null in epochs without evaluation). Files being
-written are fine: a half-written last line is skipped, and seeds of different lengths are
-aggregated per point over the seeds that reached it.
+Described in full in ``docs/design.md`` ("Curves and tables").
 """
 
 from __future__ import annotations

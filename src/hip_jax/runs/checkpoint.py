@@ -1,40 +1,6 @@
 """Checkpoints of the whole (seed-batched) train state, on top of ``orbax.checkpoint``.
 
-The train state is one pytree (:class:`hip_jax.training.trainer.TrainState`: parameters and
-optimiser states, replay buffer, environment and acting states, PRNG keys, counters); a
-checkpoint saves it whole, together with a small JSON ``metadata`` dict (epoch, env steps,
-config hash, ...).
-
-Layout: ``DIRECTORY/<step>/{state,metadata}``, written by an ``ocp.CheckpointManager``. Orbax
-writes every step into ``<step>.orbax-checkpoint-tmp`` and renames it to ``<step>`` only once both
-items are on disk, so a process killed mid-save leaves at most a temporary folder behind. That
-folder is never reported by :meth:`Checkpointer.latest_step` (which lists finalised steps from the
-file system, not orbax's in-memory list, which already holds a step whose save is still running)
-and is removed when the next writer opens the directory (open other readers with
-``read_only=True``: a writer's start-up clean-up would delete a save in flight). Pruning deletes
-the oldest step only after the new one is final, so a kill during pruning can leave an old step
-half-deleted but never affects the latest one.
-
-What is stored for the state: its leaves as a flat ``{"leaf_<i>": array}`` dict plus a manifest
-(key path, shape, dtype, kind of every leaf) inside the metadata item. Restoring walks a template
-pytree, checks its paths, shapes and dtypes against the manifest (``ValueError`` on any mismatch)
-and rebuilds each leaf as the template's kind: typed PRNG keys (``jax.random.key``, stored as
-``jax.random.key_data``) come back as typed keys of the template's implementation, raw ``uint32``
-keys as arrays, NumPy arrays as NumPy arrays, JAX arrays on the template's sharding (or the default
-device), Python and NumPy scalars as scalars of the same type. Zero-size leaves, which orbax
-refuses to write, are kept in the manifest only (`hip_jax.runs.checkpoint_leaves`).
-
-Damaged checkpoints: the manifest also holds the CRC-32 of every leaf's bytes as saved (of the
-host copy; leaves spread over several processes, which no process sees whole, have none), and
-the metadata item the CRC-32 of its own content. :meth:`Checkpointer.restore` raises
-:class:`CheckpointCorruptError` when orbax cannot read a step (a truncated or missing file, a
-missing item) or when a restored value does not match its checksum (tensorstore may decode
-overwritten bytes without an error), never returning wrong values;
-:meth:`Checkpointer.restore_latest_valid` then falls back to the step before, warning
-(:class:`CorruptCheckpointWarning`) with the step's folder and the reason, and
-:meth:`Checkpointer.set_aside` renames a damaged step to ``<step>.corrupt`` (kept for inspection,
-ignored by orbax) so that the run can save that step again. Checkpoints written before the
-checksums existed restore as before, unverified.
+Described in full in ``docs/runs.md`` ("Checkpoints").
 """
 
 from __future__ import annotations

@@ -1,24 +1,6 @@
 """Extending a run to a larger budget: ``python -m hip_jax.run ... train.env_steps=N --extend``.
 
-A curve still rising at the end of its budget is continued, not started over: the run folder of
-a run (finished or not) with the same config but a smaller ``train.env_steps`` goes on from its
-last checkpoint to the new budget, and its metrics are those a run with the larger budget from
-the start would have logged, bit for bit (``tests/test_runner.py``). Three things make it so:
-
-- **Only the budget may differ.** ``train.env_steps`` decides nothing inside the compiled
-  programs but the number of epochs, the replay capacity (``train.replay_steps=0``: the whole
-  run's rows) and the last chunk's epoch mask. Any other difference is refused (exit 2).
-- **Whole chunks only.** The old budget's last chunk may have run fewer epochs than a chunk has
-  (its mask stops at the budget); its checkpoint is not a state the longer run ever passes
-  through. Such checkpoints are set aside (``checkpoints/<step>.shorter-budget``) and the run
-  goes on from the last checkpoint of a whole chunk (or from the start, when the old run was
-  one short chunk); its later metrics are recomputed.
-- **The replay grows** (:func:`hip_jax.training.replay.grow`): a buffer sized for the whole
-  old run never wrapped, so its rows keep their positions in the larger one and every sample
-  is the same. A checkpoint with the smaller buffer is read with a template of its own size
-  (:func:`template_for`), so a resumed or interrupted extension needs nothing more.
-
-``config.json`` records each extension under ``extended`` (the budgets before).
+Described in full in ``docs/runs.md`` ("Extension to a larger budget").
 """
 
 from __future__ import annotations

@@ -1,28 +1,6 @@
 """Stopping a run cleanly on SIGTERM or SIGINT, at a chunk boundary, so that it can be resumed.
 
-Schedulers (SLURM, Kubernetes, ...) preempt a job with SIGTERM and kill it with SIGKILL a grace
-period later; Ctrl-C sends SIGINT. A chunk is one jitted call and cannot be interrupted, so a
-signal only *asks* the run to stop: :func:`catch_signals` records the first SIGTERM or SIGINT,
-prints one line on stderr, and the runner (:mod:`hip_jax.runs.runner`) stops after the chunk
-in flight, saves a checkpoint of that boundary (whatever ``train.checkpoint_every`` says) and
-raises :class:`Preempted`; the commands exit with ``128 + signal`` (143 for SIGTERM, 130 for
-SIGINT), the code a shell gives a process killed by that signal.
-
-Grace: a second SIGTERM or SIGINT ends the process at once (``os._exit`` with the same exit
-code, as the default action of the signal would: the chunk in flight is lost, the last
-checkpoint is not), whatever the process is doing, a compilation included. Python runs a signal
-handler only between bytecodes of the main thread, which may sit in one XLA call for minutes;
-so the handlers here do nothing themselves: the C-level handler writes each signal's number to
-a wakeup pipe (``signal.set_wakeup_fd``) that a watcher thread reads at once, sets the request,
-prints the line, and on the second signal exits.
-
-Handlers are installed only from the main thread (elsewhere :func:`catch_signals` installs
-nothing and never asks to stop), one set at a time (a nested :func:`catch_signals`, e.g. a sweep's
-runs inside the sweep's, shares the outer one), and the previous handlers are restored on exit.
-
-Several processes (``jax.distributed``) each receive their own signal, maybe at different
-chunks: after each chunk, :func:`agree` gathers every process's signal (if any), so that all stop
-at the same chunk; a single process pays nothing for it.
+Described in full in ``docs/runs.md`` ("Preemption").
 """
 
 from __future__ import annotations

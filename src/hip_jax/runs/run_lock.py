@@ -1,23 +1,6 @@
 """One writer per run folder: ``RUN_DIR/run.lock``.
 
-Two processes writing one run folder (the same command started twice, a job requeued while its
-first instance still runs) would interleave their metrics and checkpoints. :func:`acquire`
-creates ``run.lock`` holding the holder's pid, host and start time, refuses with
-:class:`RunLockedError` (a ``RunFolderError``: the commands exit with code 2, naming the pid
-and host) while another live process holds it, and takes over, with a :class:`StaleLockWarning`, a
-lock whose holder is gone:
-
-- on this host (the same ``socket.gethostname()``): the holder's pid is not alive, or is alive
-  but started at another time than the holder did (the pid was reused);
-- on another host, whose processes cannot be seen: the lock's heartbeat is older than
-  :data:`STALE_AFTER_S` (10 minutes). The holder refreshes it (the lock file's modification
-  time) every :data:`HEARTBEAT_S` seconds from a background thread, so long compilations and
-  long chunks keep it fresh; a host that hangs (or is paused) longer than that loses the lock.
-
-The lock is created atomically with content (a temporary file hard-linked into place, which
-fails when the lock exists, also on NFS), and released (deleted, only while it is still this
-holder's) on exit, on error and on a signal (:class:`RunLock` is a context manager). With
-several processes (``jax.distributed``) only process 0 takes it (the runner does that).
+Described in full in ``docs/runs.md`` ("The run lock").
 """
 
 from __future__ import annotations

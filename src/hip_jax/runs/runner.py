@@ -1,32 +1,6 @@
 """The host side of a run: compile once, step the jitted trainer chunk by chunk, log, checkpoint.
 
-The run folder's layout and files are those of :mod:`hip_jax.run_folder`.
-
-The last record of every chunk in ``metrics.jsonl`` carries the evaluation: every key the
-trainer's evaluation returns (``eval_return``, ``eval_return_std``, ``eval_length`` and the
-diagnostics of :mod:`hip_jax.training.diagnostics`: ``eval_reward_mse``, and for HiP-Dreamer
-``task_var_start``/``_mid``/``_end`` and ``task_r2``), and what the runner computes from its
-per-episode returns: their median and lowest value (``eval_return_median``,
-``eval_return_min``) and the returns per task level (``eval_return[LEVEL]``, ...). The other
-records of the chunk hold ``null`` for them.
-
-Running again on an existing folder resumes from its last complete checkpoint (metrics written
-after it are dropped and recomputed, so a resumed run logs what an uninterrupted one would; a
-damaged latest checkpoint is skipped for the one before, :mod:`hip_jax.runs.checkpoint`);
-with ``extend`` it goes on to a larger ``train.env_steps`` (:mod:`hip_jax.runs.extension`). A
-non-finite loss or parameter stops the run with :class:`NonFiniteError` naming the quantity, the
-seed and the epoch. Long runs: SIGTERM or SIGINT stop it at the next chunk boundary with a
-checkpoint, raising :class:`~hip_jax.runs.preemption.Preempted`
-(:mod:`hip_jax.runs.preemption`); one process at a time writes a run folder
-(:mod:`hip_jax.runs.run_lock`); a folder that cannot be created or written is refused
-before anything compiles (:class:`RunFolderError`), and a failed write (a full disk) stops the
-run with :class:`RunWriteError`, every earlier checkpoint and metric intact.
-
-Seeds may be placed on a mesh over several devices (``devices``), of one host or, after
-``jax.distributed.initialize()``, of several: every process then runs this same code on
-its share of the seeds, the metrics are gathered to every process, process 0 writes the logs,
-and all processes write the (global) checkpoint together through orbax. The run folder must be
-on a file system all hosts share.
+Described in full in ``docs/runs.md`` ("The host loop").
 """
 
 from __future__ import annotations

@@ -1,52 +1,6 @@
 """Diagnostics of task inference and of the reward model, computed at every evaluation.
 
-Section 4 of the paper asks "does the HiP-POMDP agent learn meaningful latent representations?"
-and answers it with t-SNE pictures (Appendix "Latent Space Visualizations",
-:mod:`hip_jax.report.latents`). This module gives the same question a number that is logged
-with every evaluation (``seed_<k>/metrics.jsonl``, next to ``eval_return``), from the
-evaluation episodes themselves (:meth:`hip_jax.training.trainer.Trainer.run_episodes` records
-them step by step; jit- and vmap-safe: it runs inside the seed-vmapped chunk and uses no LAPACK
-call, see :func:`solve_spd`):
-
-- ``task_r2`` (HiP-Dreamer, ``task_source="inferred"``, environments with a task vector,
-  ``env.task_size > 0``): how much of the true task vector (the oracle ``info["task"]`` in force
-  at each step) a linear map, ridge least squares with an intercept, from the posterior mean of
-  ``l`` used at that step explains over the valid (alive) steps of the evaluation episodes,
-  *held out by episode*: the steps of each episode are predicted by the map fitted on the other
-  episodes (leave one episode out), and ``1 - sum_k PRESS_k / sum_k SST_k`` is pooled over the
-  task dimensions k whose value varies over those steps (the others are left out; 0 when none
-  varies, e.g. every episode drew the same DMC skill). 1: the task is a linear function of
-  ``l`` that carries over to an episode the map has not seen; 0: no better than the mean task;
-  below 0: worse (an ``l`` that differs between episodes without tracking the task). The first
-  step of an episode, whose ``l`` is the prior, counts like any other step. Held out because
-  the in-sample fit is not a measure where the task is drawn per episode: the steps of one
-  episode share one target, so with ``eval_episodes <= dim(l) + 1`` any ``l`` that merely
-  differs between episodes would score near 1.
-- ``task_r2_in_sample``: the same fit evaluated on the steps it was fitted on (all episodes
-  together), for reference; it is an upper bound of ``task_r2`` up to the ridge.
-- ``task_var_start``, ``task_var_mid``, ``task_var_end`` (HiP-Dreamer, every environment): the
-  variance of p(l | C) used at the first step (empty context: the prior), the middle step
-  (``(length - 1) // 2``) and the last valid step of each evaluation episode, averaged over the
-  dimensions of ``l`` and the episodes: how much the context narrows the posterior.
-- ``eval_reward_mse`` (every agent): the reward model's mean squared error on the evaluation
-  episodes. Dreamer v1's storage convention: ``reward[t]`` arrives with ``obs[t]``, and the
-  posterior at ``obs[t]`` (with the task input the agent used there: ``l``, the oracle task or
-  nothing) predicts it, so the prediction at step t is compared with the reward of the action
-  taken at step t - 1; the first step of an episode (no reward yet) and the steps after the
-  episode ended are left out, the observation that ends an episode (termination or time limit)
-  and its reward are in.
-
-How fast ``l`` follows a change (paper, Appendix C.4, Fig. 10: "a breaking point in the latent
-task inference mechanism when the target velocity changes every 200 environmental steps"):
-:func:`change_metrics`, logged for entries with ``schedule="intra"``, splits the valid steps of
-the evaluation episodes into those within :data:`CHANGE_WINDOW` environment steps after a task
-change inside the episode (the oracle task vector in force differs from the step before) and the
-rest, and reports for each part the mean reward per agent step (``eval_reward_after_change``,
-``eval_reward_rest``) and, for HiP-Dreamer with a task vector, the held-out task R^2 on those
-steps only (``task_r2_after_change``, ``task_r2_rest``); ``eval_changes`` counts the changes
-(per evaluation episode, averaged). A boundary of the schedule whose redraw happens to equal the
-old value (two levels: half of them) is no change. The first steps of an episode (empty context)
-belong to the rest.
+Described in full in ``docs/design.md`` ("Evaluation diagnostics").
 """
 
 from __future__ import annotations

@@ -1,34 +1,6 @@
 """Step replay: one ring buffer of agent steps per environment, with episode boundaries.
 
-Algorithm 1 (Appendix B.2) draws sequences ``{(o, a, r, o')}_{t=k}^{k+L}`` with a random start k
-inside an episode, and for each the context of the N transitions before it. Collection runs
-for a fixed number of steps per epoch and resets environments whose episode ends (Dreamer v1),
-so episodes run on across epochs; the replay therefore stores *steps*, not whole episodes.
-
-Storage convention (Dreamer v1's, one row per observation). Environment e's rows, in the order
-written, are its episodes one after another; an episode of T agent steps is T + 1 rows:
-
-- ``obs[t]``: the observation after t agent steps of the episode (t = 0: the reset's);
-- ``action[t]``: the action taken just before ``obs[t]`` (zeros at t = 0);
-- ``reward[t]``: the reward received on arriving at ``obs[t]`` (0 at t = 0);
-- ``terminal[t]``: 1.0 where ``obs[t]`` is terminal (no bootstrap past it), else 0.0;
-- ``task[t]``: the oracle task vector in force when ``obs[t]`` and ``reward[t]`` were produced
-  (for a change at the end of step t, the old one; the new one is stored with the next row);
-- ``pos[t] = t``, ``episode`` (the episode's number in that environment) and ``row`` (the
-  row's number in that environment's stream, -1 where nothing was written yet).
-
-A transition of the context is ``(obs[t - 1], action[t], reward[t], obs[t])`` for t >= 1.
-
-Window starts. A row k may start a training window of L rows when the L rows ``k..k+L-1`` lie in
-one episode (Dreamer v1's "windows that fit the episode", uniform over them), or when k is the
-first row of an episode that ended with fewer than L rows: that window keeps ``mask`` 0 past
-the episode's end, so falling robots (Hopper, Walker2d: 10-20 step episodes at first) still give
-data, and no masked row is ever a loss term (see :mod:`hip_jax.model.behavior`). The flags are kept
-up to date as rows are written (:func:`append`, :func:`begin`), so :func:`sample` is a uniform
-draw over them. Rows are overwritten oldest first once an environment's ``capacity`` is full;
-a context transition that was overwritten (or lies before the episode's start) is masked.
-
-All shapes are fixed, so every function here is jit- and vmap-safe.
+Described in full in ``docs/design.md`` ("The replay of steps").
 """
 
 from __future__ import annotations

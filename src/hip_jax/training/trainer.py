@@ -1,37 +1,6 @@
 """The end-to-end jitted trainer: Algorithm 1 of the paper (Appendix B.2), on the accelerator.
 
-:class:`Trainer` builds the environment and agent of a :class:`~hip_jax.config.Config` and
-exposes the pure pieces of the algorithm (``init``, ``epoch``, ``chunk``, ``evaluate``), each
-jit- and vmap-able over seeds; the host loop (:mod:`hip_jax.runs.runner`) drives them chunk
-by chunk. Budget and train ratio are counted in
-environment steps, as Dreamer v1 counts them:
-
-1. **Prefill** (line 1): ``seed_steps`` environment steps of uniformly random actions fill the
-   replay; then every environment starts a fresh episode for the agent.
-2. **Epochs** (lines 3-37), ``eval_every`` of them per *chunk* in a ``lax.scan``:
-   ``train_steps * num_envs`` updates (world model, then behaviour), then ``epoch_steps``
-   environment steps in every environment with the exploring policy. Environments whose episode
-   ends are reset at once (each with new perturbation values), so episodes run on across
-   epochs: environment states, acting states (RSSM filter and context FIFO) and running returns
-   are part of the :class:`TrainState`. During collection the context FIFO is updated and ``l``
-   re-inferred at every step; actions are repeated ``action_repeat`` times (rewards summed).
-   With ``context_warmup`` the first ``context_size`` steps of each collected episode are
-   random (the paper's initial context). The training return and episode length of an epoch
-   are those of the episodes that ended in it.
-3. **Evaluation** (lines 39-43) at the end of every chunk: ``eval_episodes`` whole episodes in
-   parallel with the posterior mean of ``l`` and no exploration noise, the policy acting from
-   the first step (``l`` from the masked, at first empty, context: the prior), by default on a
-   fixed set of episodes whose tasks cover the task space (``TrainConfig.eval_tasks``), next to
-   the return of zero actions on the same episodes (``eval_return_still``). Besides the
-   return and length it reports the diagnostics of :mod:`hip_jax.training.diagnostics` (the
-   reward model's error on these episodes; for HiP-Dreamer how well ``l`` explains the true task,
-   ``task_r2``, and the posterior variance of ``l`` over an episode), and at the end of a run
-   :meth:`Trainer.record_latents` records the latent trajectories of such episodes.
-
-The run stops with the epoch that reaches ``env_steps``: :meth:`Trainer.chunk` takes a static-
-shape ``active`` mask over its epochs and skips the inactive ones under a ``lax.cond`` (the last
-chunk needs no program of its own). For the physics, seeds x environments run on one flat batch
-axis (:mod:`hip_jax.envs.batching`).
+Described in full in ``docs/design.md`` ("The trainer").
 """
 
 from __future__ import annotations
