@@ -12,14 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from hip_jax.config.bundles import (
-    BEHAVIORS,
-    MODELS,
-    PRESETS,
-    behavior_fields,
-    bundle_fields,
-    model_fields,
-)
+from hip_jax.config.bundles import BEHAVIORS, MODELS, PRESETS, bundle_fields
 from hip_jax.config.fields import (
     FINITE,
     NON_NEGATIVE,
@@ -49,8 +42,7 @@ KL_LOSSES = ("balanced", "split")  # hip_jax.model.kl
 
 __all__ = ["ACTIVATIONS", "ACTOR_DISTS", "ACTOR_GRADS", "BEHAVIORS", "COMPUTE_DTYPES",
            "CONTEXT_PADDINGS", "KL_LOSSES", "LATENTS", "MODELS", "NORMS",
-           "RETURN_NORMS", "SCALAR_DISTS", "TARGET_UPDATES", "TASK_SOURCES", "AgentConfig",
-           "behavior_fields", "model_fields"]
+           "RETURN_NORMS", "SCALAR_DISTS", "TARGET_UPDATES", "TASK_SOURCES", "AgentConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
