@@ -48,3 +48,17 @@ def test_keep_checkpoints_keeps_one_to_fall_back_to():
     assert TrainConfig().keep_checkpoints == 3 and TrainConfig(keep_checkpoints=2)
     with pytest.raises(ValueError, match=r"keep_checkpoints=1 is invalid: allowed an integer >= 2"):
         TrainConfig(keep_checkpoints=1)
+
+
+def test_video_every_is_off_by_default_and_written_only_when_set():
+    """config.json of a run without clips is the one written before the option existed (its
+    folders resume); a bad value names the field."""
+    from hip_jax.config import Config, TrainConfig
+
+    assert "video_every" not in Config().to_dict()["train"]
+    on = Config(train=TrainConfig(video_every=3))
+    assert on.to_dict()["train"]["video_every"] == 3
+    assert Config.from_dict(on.to_dict()) == on and Config.from_dict(Config().to_dict()) == Config()
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match=r"TrainConfig.video_every=.* is invalid: allowed"):
+            TrainConfig(video_every=bad)

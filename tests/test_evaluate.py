@@ -133,3 +133,56 @@ def test_video_without_an_opengl_backend_exits_2(pair_run, tmp_path, capsys, mon
     err = capsys.readouterr().err
     assert err.startswith("error: MuJoCo cannot render here (MUJOCO_GL=") and "Traceback" not in err
     assert "gladLoadGL" in err
+
+
+def test_video_every_renders_the_logged_evaluation_and_changes_no_metric(pair_run, tmp_path):
+    """``train.video_every=1``: the same chunk as ``pair_run`` (same metrics, to the bit) plus a
+    clip per seed of its evaluation's first two episodes, in the folder and in TensorBoard."""
+    import imageio.v2 as imageio
+
+    from hip_jax import run_folder
+
+    folder = tmp_path / "video"
+    config = experiments.build(PAIR, "hip", "tiny", ["train.video_every=1"])
+    Run(config, SEEDS, folder, progress=False).execute(max_chunks=1)
+    assert json.loads((folder / "config.json").read_text())["config"]["train"]["video_every"] == 1
+    assert "video_every" not in json.loads((pair_run / "config.json").read_text())["config"][
+        "train"]  # off: config.json as before the option existed
+
+    def records(d):
+        lines = (d / run_folder.METRICS).read_text().splitlines()
+        return [{k: v for k, v in json.loads(x).items() if k != "chunk_seconds"} for x in lines]
+
+    for s in range(SEEDS):
+        seed, plain = run_folder.seed_dir(folder, s), run_folder.seed_dir(pair_run, s)
+        assert records(seed) == records(plain)
+        steps = records(seed)[-1]["env_steps"]
+        clips = sorted((seed / "videos").iterdir())
+        assert [p.name for p in clips] == [f"eval_{steps:08d}.mp4"]
+        clip = np.stack(imageio.mimread(clips[0], memtest=False))
+        assert clip.shape == (20, 240, 2 * 320, 3)  # 20 agent steps, two episodes side by side
+        assert clip[:, 20:].std() > 5.0
+        assert np.abs(clip[-1, 20:].astype(float) - clip[0, 20:]).mean() > 0.1
+        events = b"".join(p.read_bytes() for p in (seed / "tb").glob("events*"))
+        assert b"eval/video" in events and b"GIF89a" in events  # tensorboardX's video: a GIF
+
+
+def test_video_every_without_an_opengl_backend_exits_2(tmp_path, capsys, monkeypatch):
+    import mujoco
+
+    from hip_jax.cli import run as run_cli
+
+    def no_gl(*a, **k):
+        raise mujoco.FatalError("gladLoadGL error")
+
+    def forbidden(*a, **k):
+        raise AssertionError("the run started before the renderer was checked")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    monkeypatch.setattr(Run, "_take_folder", forbidden)
+    with pytest.raises(SystemExit) as stop:
+        run_cli.main(["--exp", PAIR, "--agent", "hip", "--preset", "tiny", "--seeds", "1",
+                      "--out", str(tmp_path / "r"), "--no-progress", "train.video_every=2"])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: MuJoCo cannot render here") and "Traceback" not in err

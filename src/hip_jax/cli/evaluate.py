@@ -115,6 +115,7 @@ def videos(runs, results, folder: Path) -> list[Path]:
     written, grid = [], []
     for run, res in zip(runs, results, strict=True):
         env, row = run.trainer.env, []
+        rate = video.fps(env, run.config.env.action_repeat)
         for task in dict.fromkeys(res.labels):
             e = res.labels.index(task)
             steps = int(round(res.values["length"][0, e] / run.config.env.action_repeat))
@@ -123,14 +124,12 @@ def videos(runs, results, folder: Path) -> list[Path]:
                                   f"{res.agent} seed {res.seeds[0]} {task}")
             row.append(frames)
             name = f"{res.agent}_{task}".replace("=", "").replace(" ", "_").replace(",", "")
-            written += video.save(frames, out / name, _fps(run))
+            written += video.save(frames, out / name, rate)
         grid.append(row)
-    written += video.save(video.grid(grid), out / "side_by_side", _fps(runs[0]))
+    first = runs[0]
+    written += video.save(video.grid(grid), out / "side_by_side",
+                          video.fps(first.trainer.env, first.config.env.action_repeat))
     return written
-
-
-def _fps(run) -> float:
-    return 1.0 / (run.trainer.env.dt * run.config.env.action_repeat)
 
 
 def _target(env, task) -> float:

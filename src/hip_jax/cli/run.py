@@ -139,6 +139,7 @@ def execute(run) -> dict | int:
     """``run.execute()``'s result, or the command's exit code of a run that stopped early (the
     module docstring lists them), its message printed on stderr; a run folder that cannot be
     used exits here with code 2 (:func:`fail`)."""
+    from hip_jax.report.video import RenderError
     from hip_jax.runs.runner import NonFiniteError, Preempted, RunFolderError, RunWriteError
 
     try:
@@ -152,8 +153,8 @@ def execute(run) -> dict | int:
     except RunWriteError as err:
         print(f"error: {err}", file=sys.stderr)
         return 4
-    except RunFolderError as err:  # not ValueError: JAX's runtime errors are ValueErrors too
-        fail(str(err))
+    except (RunFolderError, RenderError) as err:  # not ValueError: JAX's runtime errors are
+        fail(str(err))  # ValueErrors too
 
 
 if __name__ == "__main__":

@@ -21,6 +21,9 @@ EVAL_TASKS = ("fixed", "random")
 # config.json only where they are not at their defaults (Config.to_dict)
 MODEL_OPTIONS = ("model",) + tuple(k for k in MODELS["dreamerv1"]
                                    if k not in ("free_nats", "target_update", "target_tau"))
+# TrainConfig fields added after run folders existed that change nothing the run computes,
+# written to config.json only where they are set (Config.to_dict)
+TRAIN_OPTIONS = ("video_every",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,6 +114,7 @@ class TrainConfig:
     replay_steps: int = 0
     checkpoint_every: int = 1
     keep_checkpoints: int = 3
+    video_every: int = 0
 
     def __post_init__(self):
         for name in ("num_envs", "train_steps", "seed_steps", "env_steps", "eval_every",
@@ -120,6 +124,8 @@ class TrainConfig:
              "back to the one before)")
         for name in ("epoch_steps", "episode_length", "replay_steps"):
             set_int(self, name, 0)
+        set_int(self, "video_every", 0, "an integer >= 1 (a clip every that many evaluations), "
+                "or 0 for none")
         if self.eval_tasks not in EVAL_TASKS:
             raise ValueError(f"TrainConfig.eval_tasks={self.eval_tasks!r} is invalid: allowed one "
                              f"of {EVAL_TASKS}")
@@ -177,15 +183,16 @@ class Config:
 
     def to_dict(self) -> dict:
         """The config as plain data (``config.json``). The agent's world-model and critic
-        options (``MODELS``' fields added with them, and ``model``) are listed only where they
-        differ from their defaults, so that a run without them writes the ``config.json`` it
-        wrote before they existed, and run folders of that time resume; :meth:`from_dict`
-        fills the defaults back in."""
+        options (``MODELS``' fields added with them, and ``model``) and the ``TRAIN_OPTIONS``
+        are listed only where they differ from their defaults, so that a run without them
+        writes the ``config.json`` it wrote before they existed, and run folders of that time
+        resume; :meth:`from_dict` fills the defaults back in."""
         d = dataclasses.asdict(self)
-        default = AgentConfig()
-        for name in MODEL_OPTIONS:
-            if d["agent"][name] == getattr(default, name):
-                del d["agent"][name]
+        for part, default, names in (("agent", AgentConfig(), MODEL_OPTIONS),
+                                     ("train", TrainConfig(), TRAIN_OPTIONS)):
+            for name in names:
+                if d[part][name] == getattr(default, name):
+                    del d[part][name]
         return d
 
     @staticmethod

@@ -81,12 +81,21 @@ def grid(clips: Sequence[Sequence[np.ndarray]]) -> np.ndarray:
     return np.concatenate(rows, axis=1)
 
 
-def save(frames: np.ndarray, path: str | os.PathLike, fps: float) -> list[Path]:
-    """``path.mp4`` and ``path.gif`` of ``frames``."""
+def fps(env, action_repeat: int) -> float:
+    """Frames per second of one frame per agent step: the control rate over the repeat."""
+    return 1.0 / (env.dt * action_repeat)
+
+
+def save(frames: np.ndarray, path: str | os.PathLike, fps: float, gif: bool = True
+         ) -> list[Path]:
+    """``path.mp4`` and (with ``gif``, at half size) ``path.gif`` of ``frames``."""
     import imageio.v2 as imageio
 
     path = Path(path)
-    mp4, gif = path.with_suffix(".mp4"), path.with_suffix(".gif")
+    mp4 = path.with_suffix(".mp4")
     imageio.mimsave(mp4, list(frames), fps=fps, macro_block_size=1)
-    imageio.mimsave(gif, list(frames[:, ::2, ::2]), duration=1000.0 / fps, loop=0)
-    return [mp4, gif]
+    if not gif:
+        return [mp4]
+    imageio.mimsave(path.with_suffix(".gif"), list(frames[:, ::2, ::2]),
+                    duration=1000.0 / fps, loop=0)
+    return [mp4, path.with_suffix(".gif")]

@@ -33,6 +33,7 @@ from hip_jax.runs.run_log import (
     task_level_metrics,
     tensorboard,
 )
+from hip_jax.runs.training_video import TrainingVideo
 from hip_jax.training.trainer import Trainer
 
 __all__ = ["NonFiniteError", "Preempted", "Run", "RunFolderError", "RunWriteError",
@@ -80,6 +81,7 @@ class Run:
         self.run_dir = Path(self.run_dir)
         check_int("seeds", self.seeds)
         self.trainer = Trainer(self.config)  # validates the environment before compiling
+        self.video = TrainingVideo(self)  # train.video_every
         # any devices given (one included) go through the mesh: the same code path at every size
         self.sharding = _mesh_sharding(self.devices, self.seeds) if self.devices else None
 
@@ -168,8 +170,10 @@ class Run:
 
         ``max_chunks``: stop after that many chunks in this call (as a preempted job would) and
         return None; calling again resumes from the last checkpoint. SIGTERM and SIGINT stop the
-        run at the next chunk boundary with a checkpoint and raise :class:`Preempted`.
+        run at the next chunk boundary with a checkpoint and raise :class:`Preempted`. With
+        ``train.video_every`` and no OpenGL backend, ``RenderError`` before anything compiles.
         """
+        self.video.check()
         with preemption.catch_signals() as stop:
             lock = self._take_folder()
             try:
@@ -304,6 +308,7 @@ class Run:
                     break
                 t0 = time.perf_counter()
                 active = np.asarray(trainer.active_epochs(c))
+                key_before = state.key
                 state, metrics = chunk(state, active)
                 metrics = _to_host(metrics, f"{self.run_dir}/chunk_{c}")
                 seconds = time.perf_counter() - t0
@@ -323,6 +328,12 @@ class Run:
                     with writing("metrics"):
                         log_chunk(c, epochs_per_chunk, epochs, evaluation, seed_dirs, writers,
                                   seconds)
+                if self.video.due(c):
+                    with writing("a clip"):
+                        self.video.record(key_before, n_active, state, seed_dirs, writers,
+                                          int(epochs["env_steps"][0, -1]),
+                                          lambda x: _to_host(x, f"{self.run_dir}/video_{c}"),
+                                          main)
                 final = evaluation["eval_return"]
                 history.append([float(x) for x in final])
                 signum = preemption.agree(stop.signum or 0, gather)
