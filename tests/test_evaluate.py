@@ -186,3 +186,17 @@ def test_video_every_without_an_opengl_backend_exits_2(tmp_path, capsys, monkeyp
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("error: MuJoCo cannot render here") and "Traceback" not in err
+
+
+def test_clip_names_keep_their_dots(tmp_path):
+    """A task of -1.5 and one of -1.25 get two files (an extension is appended, not swapped
+    for the name's last dotted part)."""
+    from hip_jax.report import video
+
+    frames = np.zeros((3, 16, 16, 3), np.uint8)
+    frames[1:] = 255
+    written = [p for v in ("-1.5", "-1.25") for p in
+               video.save(frames, tmp_path / f"hip_target_velocity{v}", fps=10.0)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in written) == [
+        "hip_target_velocity-1.25.gif", "hip_target_velocity-1.25.mp4",
+        "hip_target_velocity-1.5.gif", "hip_target_velocity-1.5.mp4"]

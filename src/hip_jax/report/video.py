@@ -88,14 +88,14 @@ def fps(env, action_repeat: int) -> float:
 
 def save(frames: np.ndarray, path: str | os.PathLike, fps: float, gif: bool = True
          ) -> list[Path]:
-    """``path.mp4`` and (with ``gif``, at half size) ``path.gif`` of ``frames``."""
+    """``path.mp4`` and (with ``gif``, at half size) ``path.gif`` of ``frames`` (``path`` without
+    its extension)."""
     import imageio.v2 as imageio
 
-    path = Path(path)
-    mp4 = path.with_suffix(".mp4")
+    path = Path(path)  # names may hold dots ("target_velocity-1.5"): append, do not replace
+    mp4, gif_path = path.with_name(path.name + ".mp4"), path.with_name(path.name + ".gif")
     imageio.mimsave(mp4, list(frames), fps=fps, macro_block_size=1)
     if not gif:
         return [mp4]
-    imageio.mimsave(path.with_suffix(".gif"), list(frames[:, ::2, ::2]),
-                    duration=1000.0 / fps, loop=0)
-    return [mp4, path.with_suffix(".gif")]
+    imageio.mimsave(gif_path, list(frames[:, ::2, ::2]), duration=1000.0 / fps, loop=0)
+    return [mp4, gif_path]
