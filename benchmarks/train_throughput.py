@@ -99,13 +99,14 @@ def build_programs(trainer: Trainer, seeds: int, updates: int, collect_steps: in
             agent_state, m = update_step(trainer.agent, agent_state, batch, step_key)
             return agent_state, m["model_loss"]
 
+        # the whole agent state is an output: with only the step and the loss, XLA removed the
+        # actor's and critic's updates as dead code (they do not feed the world-model loss;
+        # smoke preset on the CPU: 11 s for 100 updates of 5 seeds, against 61 s in full)
         agent_state, losses = jax.lax.scan(one, ts.agent, jax.random.split(key, updates))
-        return agent_state.step, losses.mean()
+        return agent_state, losses.mean()
 
-    def collect(ts, key):
-        buffer, col, stats = trainer.collect(ts.agent, ts.buffer, ts.collector, key,
-                                             collect_steps, "explore")
-        return buffer.count, stats["episodes"]
+    def collect(ts, key):  # the replay is an output too: its writes are part of the cost
+        return trainer.collect(ts.agent, ts.buffer, ts.collector, key, collect_steps, "explore")
 
     def evaluate(ts, key):
         return trainer.evaluate(ts, key)
@@ -179,8 +180,9 @@ def profile(job: dict, out_dir: str, top: int = 15) -> dict:
             continue
         data = jax.profiler.ProfileData.from_file(files[0])
         per_line: dict = defaultdict(lambda: defaultdict(float))
-        for plane in data.planes:
-            if not plane.name.startswith("/device:"):
+        on_device = any(plane.name.startswith("/device:") for plane in data.planes)
+        for plane in data.planes:  # on a CPU the XLA ops are on the host's plane
+            if not plane.name.startswith("/device:" if on_device else "/host:"):
                 continue
             for line in plane.lines:
                 for ev in line.events:
