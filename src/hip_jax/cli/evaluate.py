@@ -117,11 +117,9 @@ def videos(runs, results, folder: Path) -> list[Path]:
         env, row = run.trainer.env, []
         rate = video.fps(env, run.config.env.action_repeat)
         for task in dict.fromkeys(res.labels):
-            e = res.labels.index(task)
-            steps = int(round(res.values["length"][0, e] / run.config.env.action_repeat))
-            frames = video.render(env.mj_model, res.values["qpos"][0, e, :steps],
-                                  res.values["reward_trace"][0, e, :steps],
-                                  f"{res.agent} seed {res.seeds[0]} {task}")
+            frames = video.render_episode(env.mj_model, res.values, 0, res.labels.index(task),
+                                          run.config.env.action_repeat,
+                                          f"{res.agent} seed {res.seeds[0]} {task}")
             row.append(frames)
             name = f"{res.agent}_{task}".replace("=", "").replace(" ", "_").replace(",", "")
             written += video.save(frames, out / name, rate)

@@ -71,6 +71,15 @@ def render(mj_model, qpos: np.ndarray, rewards: np.ndarray | None = None, captio
     return np.stack(frames)
 
 
+def render_episode(mj_model, episodes: dict, seed: int, episode: int, action_repeat: int,
+                   caption: str = "") -> np.ndarray:
+    """The frames of one episode of ``training.evaluation.episodes``'s output (``video=True``):
+    its recorded joint positions up to its end, captioned with the running return."""
+    steps = int(round(float(episodes["length"][seed, episode]) / action_repeat))
+    return render(mj_model, np.asarray(episodes["qpos"][seed, episode, :steps]),
+                  np.asarray(episodes["reward_trace"][seed, episode, :steps]), caption)
+
+
 def grid(clips: Sequence[Sequence[np.ndarray]]) -> np.ndarray:
     """Rows x columns of clips tiled into one, each held on its last frame to the longest."""
     length = max(len(c) for row in clips for c in row)

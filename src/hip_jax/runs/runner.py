@@ -308,7 +308,7 @@ class Run:
                     break
                 t0 = time.perf_counter()
                 active = np.asarray(trainer.active_epochs(c))
-                key_before = state.key
+                key_before = state.key if self.video.due(c) else None  # a clip re-derives its keys
                 state, metrics = chunk(state, active)
                 metrics = _to_host(metrics, f"{self.run_dir}/chunk_{c}")
                 seconds = time.perf_counter() - t0

@@ -59,12 +59,9 @@ class TrainingVideo:
         for s, d in enumerate(seed_dirs):
             clips = []
             for e in range(min(EPISODES, cfg.train.eval_episodes)):
-                steps = int(round(float(out["length"][s, e]) / cfg.env.action_repeat))
                 label = env.task_label(np.asarray(out["task"][s, e])) or f"episode {e}"
-                clips.append(video.render(
-                    env.mj_model, np.asarray(out["qpos"][s, e, :steps]),
-                    np.asarray(out["reward_trace"][s, e, :steps]),
-                    f"{d.name} {env_steps} steps {label}"))
+                clips.append(video.render_episode(env.mj_model, out, s, e, cfg.env.action_repeat,
+                                                  f"{d.name} {env_steps} steps {label}"))
             frames = video.grid([clips])
             folder = d / "videos"
             folder.mkdir(parents=True, exist_ok=True)
