@@ -2,12 +2,12 @@
 
     python studies/dmc_single_task.py OUT --dreamerv3-scores PATH [--tasks T,T,...]
         [--variants NAME,NAME,...] [--seeds 3] [--env-steps 100000] [--preset smoke]
-        [--at 50000,100000] [--report-only]
+        [--at 50000,100000] [--parallel 1] [--report-only]
 
 Vanilla Dreamer (no task input) of hip_jax on DMC single tasks, one run folder per task and
 variant (``OUT/<task>/<variant>``, seeds vmapped in one ``python -m hip_jax.run`` process each,
-one after another; a folder that exists is continued with ``--extend``, so an interrupted
-benchmark resumes), then a report beside DreamerV3's own curves:
+one after another, or ``--parallel N`` at once on a GPU; a folder that exists is continued with
+``--extend``, so an interrupted benchmark resumes), then a report beside DreamerV3's own curves:
 
 - ``OUT/dmc_single_task.md``: per task and variant the IQM over seeds of the evaluation return
   at each ``--at`` step (the last evaluation at or before it; ``-`` until every seed is there),
@@ -36,6 +36,7 @@ import argparse
 import gzip
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -97,15 +98,55 @@ def wall_seconds(run: plots.AgentRuns) -> float:
     return float(sum(r.get("chunk_seconds") or 0.0 for r in records))
 
 
-def run_variant(out: str, task: str, variant: str, args) -> int:
+def run_command(out: str, task: str, variant: str, args) -> list[str]:
     folder = os.path.join(out, task, variant)
     cmd = [sys.executable, "-m", "hip_jax.run", "--exp", task, "--agent", "vanilla",
            "--seeds", str(args.seeds), "--preset", args.preset, "--out", folder,
            "--no-progress", f"train.env_steps={args.env_steps}", *VARIANTS[variant]]
     if os.path.isfile(os.path.join(folder, "config.json")):
         cmd.append("--extend")
-    print(" ".join(cmd), flush=True)
-    return subprocess.call(cmd)
+    return cmd
+
+
+def run_all(out: str, pairs: list[tuple[str, str]], args) -> int:
+    """Run every ``(task, variant)``: one after another (``--parallel 1``, the CPU's way: each
+    run has every core), or up to ``--parallel`` processes at once (a GPU, where one run of a
+    few seeds is latency-bound), each logging to ``OUT/<task>/<variant>.log``; a SIGTERM is
+    passed on to the runs (each checkpoints its last chunk and stops) and starts no new one."""
+    if args.parallel == 1:
+        for task, variant in pairs:
+            cmd = run_command(out, task, variant, args)
+            print(" ".join(cmd), flush=True)
+            rc = subprocess.call(cmd)
+            if rc:
+                print(f"{task} {variant}: exit {rc}", file=sys.stderr)
+                return rc
+        return 0
+    todo, running, failed = list(pairs), [], 0
+
+    def stop(signum, frame):  # pass SIGTERM on: each run checkpoints its chunk and stops
+        todo.clear()
+        for *_, proc in running:
+            proc.send_signal(signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, stop)
+    while todo or running:
+        while todo and len(running) < args.parallel:
+            task, variant = todo.pop(0)
+            cmd = run_command(out, task, variant, args)
+            print(" ".join(cmd), flush=True)
+            os.makedirs(os.path.join(out, task), exist_ok=True)
+            log = open(os.path.join(out, task, f"{variant}.log"), "a")
+            running.append((task, variant, log, subprocess.Popen(
+                cmd, stdout=log, stderr=subprocess.STDOUT)))
+        task, variant, log, proc = running[0]
+        rc = proc.wait()
+        running.pop(0)
+        log.close()
+        if rc:
+            print(f"{task} {variant}: exit {rc}", file=sys.stderr)
+            failed = failed or rc
+    return failed
 
 
 def report(out: str, tasks, variants, at, scores_path: str) -> str:
@@ -181,8 +222,13 @@ def main(argv=None) -> int:
     p.add_argument("--env-steps", type=int, default=100_000)
     p.add_argument("--preset", default="smoke")
     p.add_argument("--at", default="50000,100000")
+    p.add_argument("--parallel", type=int, default=1,
+                   help="runs at once (default 1: one after another)")
     p.add_argument("--report-only", action="store_true")
     args = p.parse_args(argv)
+    if args.parallel < 1:
+        print(f"--parallel={args.parallel} is invalid: allowed an integer >= 1", file=sys.stderr)
+        return 2
     tasks = _names(args.tasks, TASKS, "--tasks")
     variants = _names(args.variants, VARIANTS, "--variants")
     try:
@@ -196,12 +242,9 @@ def main(argv=None) -> int:
         return 2
     os.makedirs(args.out, exist_ok=True)
     if not args.report_only:
-        for task in tasks:
-            for variant in variants:
-                rc = run_variant(args.out, task, variant, args)
-                if rc:
-                    print(f"{task} {variant}: exit {rc}", file=sys.stderr)
-                    return rc
+        rc = run_all(args.out, [(t, v) for t in tasks for v in variants], args)
+        if rc:
+            return rc
     print(report(args.out, tasks, variants, at, args.dreamerv3_scores))
     return 0
 

@@ -16,7 +16,7 @@ from hip_jax import experiments
 from hip_jax.config import BEHAVIORS, AgentConfig
 from hip_jax.model import behavior, losses
 from hip_jax.model.agent import Agent
-from hip_jax.model.rssm import WorldModel
+from hip_jax.model.rssm import WorldModel, features
 
 OBS, A = 5, 2
 
@@ -184,3 +184,43 @@ def test_behavior_bundles_set_their_fields_and_bad_values_are_named():
                        ("agent.reward_action=maybe", "reward_action")):
         with pytest.raises(ValueError, match=name):
             experiments.build("halfcheetah", "hip", "tiny", [item])
+
+
+def test_reinforce_baseline_from_the_rollout_is_the_target_critic_recomputed(setup):
+    """``actor_loss`` takes the REINFORCE baseline of steps 1..H-2 from the rollout's target
+    values (the same critic, parameters and inputs) and computes only the start's anew: its loss
+    and actor gradients equal the objective built the long way, with the target critic
+    evaluated at every state where an action was taken."""
+    cfg, _, _, start, task = setup
+    c = dataclasses.replace(cfg, **BEHAVIORS["dreamerv3_tanh"])
+    agent = Agent(c, OBS, A)
+    state = agent.init(jax.random.PRNGKey(0))
+    kw = dict(cfg=c, model=agent.model, actor=agent.actor, critic=agent.critic)
+    key = jax.random.PRNGKey(5)
+
+    def long_way(p):
+        ro = losses.imagined_returns(jax.lax.stop_gradient(p), state.wm_params,
+                                     state.target_params, start, task, key, **kw)
+        scale, _ = behavior.return_scale(c, behavior.init_norm(c), ro.returns, ro.share)
+        feat_prev = jnp.concatenate([features(start)[None], ro.feat[:-2]], 0)
+        task_prev = jnp.broadcast_to(task, feat_prev.shape[:2] + task.shape[-1:])
+        mean, std = agent.actor.apply(p, feat_prev, task_prev)
+        baseline = agent.critic.apply(state.target_params, feat_prev, task_prev)
+        objective, _ = losses.policy_objective(
+            c.actor_dist, c.actor_grad, c.actor_grad_mix, c.actor_entropy, ro.returns,
+            baseline, ro.traj.raw[:-1], mean, std, scale)
+        return -jnp.mean(ro.weight * objective)
+
+    short = lambda p: losses.actor_loss(p, state.wm_params, state.target_params, start, task,
+                                        key, **kw)[0]
+    (l_ref, g_ref), (l_out, g_out) = (jax.jit(jax.value_and_grad(f))(state.actor_params)
+                                      for f in (long_way, short))
+    np.testing.assert_allclose(l_out, l_ref, rtol=1e-5, atol=1e-7)
+    for a, b in zip(jax.tree_util.tree_leaves(g_out), jax.tree_util.tree_leaves(g_ref),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
+    assert _abs_sum_leaves(g_out) > 0
+
+
+def _abs_sum_leaves(tree):
+    return sum(float(jnp.abs(x).sum()) for x in jax.tree_util.tree_leaves(tree))
