@@ -27,7 +27,9 @@ compare at equal env steps (the policy of hip_jax acts half as often).
 Variants (``--variants``, names of :data:`VARIANTS`): ``v1_v3tanh`` is today's agent (Dreamer v1's
 world model with the adopted behaviour ``dreamerv3_tanh``), ``v3`` DreamerV3's world model and
 critic with its actor (``agent.model=dreamerv3 agent.behavior=dreamerv3``), ``v3_tanh`` the same
-model with the adopted behaviour. Sizes and train ratio are the preset's for every variant.
+model with the adopted behaviour; sizes and train ratio are the preset's for these three. The
+``v3_r*`` variants (issue 30 item 3) change the train ratio, the batch length or the model size
+of ``v3``.
 """
 
 from __future__ import annotations
@@ -47,10 +49,19 @@ from hip_jax.report import analysis, plots
 # registry entry -> DreamerV3's task name in its scores file
 TASKS = {"pendulum_swingup": "dmc_pendulum_swingup", "cup_catch": "dmc_ball_in_cup_catch",
          "walker_walk": "dmc_walker_walk", "cheetah_run": "dmc_cheetah_run"}
+V3 = ("agent.model=dreamerv3", "agent.behavior=dreamerv3")
 VARIANTS = {
     "v1_v3tanh": ("agent.behavior=dreamerv3_tanh",),
-    "v3": ("agent.model=dreamerv3", "agent.behavior=dreamerv3"),
+    "v3": V3,
     "v3_tanh": ("agent.model=dreamerv3", "agent.behavior=dreamerv3_tanh"),
+    # issue 30 item 3 (results/dmc-single-task/train-ratio/): the v3 recipe at 4 and 16 times
+    # the smoke preset's updates per epoch (25), DreamerV3's batch length, its size1m model
+    "v3_r4": (*V3, "train.train_steps=100"),
+    "v3_r16": (*V3, "train.train_steps=400"),
+    "v3_r4_len64": (*V3, "train.train_steps=100", "agent.seq_len=64"),
+    "v3_r4_size1m": (*V3, "train.train_steps=100", "agent.deter_size=512",
+                     "agent.hidden_size=64", "agent.units=64", "agent.stoch_size=32",
+                     "agent.latent_classes=4"),
 }
 
 

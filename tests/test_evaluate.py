@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import numpy as np
 import pytest
@@ -133,6 +134,24 @@ def test_video_without_an_opengl_backend_exits_2(pair_run, tmp_path, capsys, mon
     err = capsys.readouterr().err
     assert err.startswith("error: MuJoCo cannot render here (MUJOCO_GL=") and "Traceback" not in err
     assert "gladLoadGL" in err
+
+
+@pytest.mark.parametrize("egl", [True, False])
+def test_mujoco_gl_defaults_to_egl_only_where_its_library_exists(egl):
+    """Without a display, importing hip_jax sets ``MUJOCO_GL=egl`` only where libEGL is found:
+    on a GPU node without it, ``egl`` would make dm_control's import fail (every DMC run), so
+    the variable stays unset there; a value the user set is kept."""
+    import subprocess
+    import sys
+
+    found = repr("libEGL.so.1" if egl else None)
+    code = (f"import ctypes.util, os; ctypes.util.find_library = lambda name: {found}; "
+            "import hip_jax; print(os.environ.get('MUJOCO_GL'))")
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    run = lambda e: subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,
+                                   text=True, check=True).stdout.strip()
+    assert run(env) == ("egl" if egl else "None")
+    assert run({**env, "MUJOCO_GL": "osmesa"}) == "osmesa"
 
 
 def test_video_every_renders_the_logged_evaluation_and_changes_no_metric(pair_run, tmp_path):

@@ -9,10 +9,23 @@ import os
 
 __version__ = "0.1.0"
 
-# MuJoCo picks its OpenGL backend when it is first imported: on a machine without a display, EGL
-# (headless rendering: ``python -m hip_jax.evaluate --video``), unless MUJOCO_GL says otherwise.
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"
+
+
+def _default_gl() -> None:
+    """MuJoCo and dm_control pick their OpenGL backend when first imported: on a machine without
+    a display, EGL (headless rendering: ``python -m hip_jax.evaluate --video``) where its library
+    exists, unless MUJOCO_GL says otherwise. Where it does not (a GPU node without libEGL),
+    MUJOCO_GL stays unset: dm_control then imports without a renderer instead of failing on
+    ``MUJOCO_GL=egl``, and only rendering reports that no backend exists."""
+    if "MUJOCO_GL" in os.environ or os.environ.get("DISPLAY"):
+        return
+    import ctypes.util
+
+    if ctypes.util.find_library("EGL"):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
+_default_gl()
 
 
 def enable_compilation_cache(path: str | None = None) -> str:

@@ -5,9 +5,9 @@ model's first camera (Gymnasium's ``track`` and dm_control's ``side``/``cam0`` f
 robot), a caption (the agent, the task, the running return), written as MP4 (imageio-ffmpeg)
 and GIF.
 
-``MUJOCO_GL`` defaults to ``egl`` where no display is set (``hip_jax/__init__.py``: MuJoCo reads
-it when first imported); a machine without any OpenGL backend gets :class:`RenderError` (the
-command prints one line and exits with code 2).
+``MUJOCO_GL`` defaults to ``egl`` where no display is set and libEGL exists
+(``hip_jax/__init__.py``: MuJoCo reads it when first imported); a machine without any OpenGL
+backend gets :class:`RenderError` (the command prints one line and exits with code 2).
 """
 
 from __future__ import annotations
