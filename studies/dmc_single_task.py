@@ -41,6 +41,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -150,13 +151,14 @@ def run_all(out: str, pairs: list[tuple[str, str]], args) -> int:
             log = open(os.path.join(out, task, f"{variant}.log"), "a")
             running.append((task, variant, log, subprocess.Popen(
                 cmd, stdout=log, stderr=subprocess.STDOUT)))
-        task, variant, log, proc = running[0]
-        rc = proc.wait()
-        running.pop(0)
-        log.close()
-        if rc:
-            print(f"{task} {variant}: exit {rc}", file=sys.stderr)
-            failed = failed or rc
+        time.sleep(0.2)  # poll: a freed slot is refilled at once, a signal handled at once
+        for item in [r for r in running if r[3].poll() is not None]:
+            running.remove(item)
+            task, variant, log, proc = item
+            log.close()
+            if proc.returncode:
+                print(f"{task} {variant}: exit {proc.returncode}", file=sys.stderr)
+                failed = failed or proc.returncode
     return failed
 
 

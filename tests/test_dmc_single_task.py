@@ -80,3 +80,40 @@ def test_bad_names_exit_2(bench, tmp_path, capsys):
     assert e.value.code == 2 and "--tasks" in capsys.readouterr().err
     assert bench.main([str(tmp_path), "--dreamerv3-scores", str(tmp_path / "none.gz")]) == 2
     assert bench.main([str(tmp_path), "--dreamerv3-scores", scores, "--at", "50k"]) == 2
+
+
+def test_parallel_runs_every_pair_logs_each_and_passes_sigterm_on(bench, tmp_path, monkeypatch):
+    """``--parallel``: every (task, variant) runs, at most N at once, each logging to
+    ``OUT/<task>/<variant>.log``; a failed run's exit code is returned; a SIGTERM reaches the
+    running runs and starts no new one."""
+    import signal
+    import sys
+    import threading
+    import time
+    from types import SimpleNamespace
+
+    script = ("import os, sys, time; open(sys.argv[1], 'a').write('start\\n'); "
+              "print(sys.argv[2], flush=True); time.sleep(float(sys.argv[3])); "
+              "sys.exit(int(sys.argv[4]))")
+    plan = {("a", "x"): (0.3, 0), ("a", "y"): (0.3, 3), ("b", "x"): (0.3, 0)}
+    monkeypatch.setattr(bench, "run_command", lambda out, task, variant, args: [
+        sys.executable, "-c", script, str(tmp_path / "starts"), f"{task}-{variant}",
+        *map(str, plan.get((task, variant), (30.0, 0)))])
+    args = SimpleNamespace(parallel=2)
+    assert bench.run_all(str(tmp_path / "o"), list(plan), args) == 3
+    for task, variant in plan:
+        assert (tmp_path / "o" / task / f"{variant}.log").read_text().strip() == f"{task}-{variant}"
+    # two long runs and a third waiting: SIGTERM stops the two, the third never starts
+    long = [("c", "x"), ("c", "y"), ("c", "z")]
+    (tmp_path / "starts").unlink()
+    timer = threading.Timer(2.0, lambda: signal.raise_signal(signal.SIGTERM))
+    old = signal.getsignal(signal.SIGTERM)
+    try:
+        timer.start()
+        t0 = time.monotonic()
+        rc = bench.run_all(str(tmp_path / "o"), long, args)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert rc == -signal.SIGTERM and time.monotonic() - t0 < 20
+    assert (tmp_path / "starts").read_text().count("start") == 2
+    assert not (tmp_path / "o" / "c" / "z.log").exists()
