@@ -2,7 +2,7 @@
 
     python studies/dmc_single_task.py OUT --dreamerv3-scores PATH [--tasks T,T,...]
         [--variants NAME,NAME,...] [--seeds 3] [--env-steps 100000] [--preset smoke]
-        [--at 50000,100000] [--parallel 1] [--report-only]
+        [--at 50000,100000] [--parallel 1] [--report-only] [--cpu-costs DIR]
 
 Vanilla Dreamer (no task input) of hip_jax on DMC single tasks, one run folder per task and
 variant (``OUT/<task>/<variant>``, seeds vmapped in one ``python -m hip_jax.run`` process each,
@@ -29,7 +29,10 @@ world model with the adopted behaviour ``dreamerv3_tanh``), ``v3`` DreamerV3's w
 critic with its actor (``agent.model=dreamerv3 agent.behavior=dreamerv3``), ``v3_tanh`` the same
 model with the adopted behaviour; sizes and train ratio are the preset's for these three. The
 ``v3_r*`` variants (issue 30 item 3) change the train ratio, the batch length or the model size
-of ``v3``.
+of ``v3``; ``--cpu-costs DIR`` (``DIR/<task>.json`` from ``benchmarks/train_throughput.py
+--json``, measured on the CPU) adds ``OUT/cpu_time.md``: each run's projected CPU time
+(:func:`cpu_seconds`) and its return at the CPU time ``v3`` needs for 100k env steps, with
+the choice rule of ``results/dmc-single-task/train-ratio/README.md`` (:func:`choose`).
 """
 
 from __future__ import annotations
@@ -108,6 +111,105 @@ def wall_seconds(run: plots.AgentRuns) -> float:
     one process, so every seed logs the same)."""
     records = next(iter(run.records.values()))
     return float(sum(r.get("chunk_seconds") or 0.0 for r in records))
+
+
+# variant -> the label of its programs in ``benchmarks/train_throughput.py``'s JSON (the train
+# ratio changes how many updates an epoch runs, not what one costs)
+COST_PROGRAMS = {"v1_v3tanh": "v1_v3tanh", "v3": "v3", "v3_tanh": "v3_tanh", "v3_r4": "v3",
+                 "v3_r16": "v3", "v3_r4_len64": "v3_len64", "v3_r4_size1m": "v3_size1m"}
+
+
+def load_costs(path: str) -> dict[str, dict]:
+    """``{label: row}`` of a ``benchmarks/train_throughput.py --json`` file (``update_ms``,
+    ``collect_ms_per_step``, ``evaluate_s`` of each variant, measured on the CPU)."""
+    with open(path) as f:
+        return {r["variant"]: r for r in json.load(f)["rows"]}
+
+
+def cpu_seconds(run: plots.AgentRuns, cost: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``(env_steps [P], projected CPU seconds [P])`` at each evaluation of ``run``: every
+    epoch costs its ``train_steps * num_envs`` updates (``Trainer.epoch``) and its collected
+    agent steps (``(env_steps - before) / (num_envs * action_repeat)``, the random prefill
+    counted as collection), every evaluation one ``evaluate_s``; compilation and the epoch's
+    one batch of behaviour diagnostics are not counted. From the first seed's records (the
+    seeds share one process) and the run's ``config.json``."""
+    with open(os.path.join(run.directory, "config.json")) as f:
+        config = json.load(f)["config"]
+    train, r = config["train"], config["env"]["action_repeat"]
+    per_step = train["num_envs"] * r
+    records = next(iter(run.records.values()))
+    seconds, before, steps, at = 0.0, 0.0, [], []
+    for rec in records:
+        agent_steps = (rec["env_steps"] - before) / per_step
+        seconds += (train["train_steps"] * train["num_envs"] * cost["update_ms"]
+                    + agent_steps * cost["collect_ms_per_step"]) / 1e3
+        before = rec["env_steps"]
+        if rec.get("eval_return") is not None:
+            seconds += cost["evaluate_s"]
+            steps.append(rec["env_steps"])
+            at.append(seconds)
+    return np.asarray(steps, np.float64), np.asarray(at)
+
+
+def cpu_time_report(out: str, tasks, variants, costs: str, scores_path: str,
+                    base: str = "v3", step: int = 100_000) -> str:
+    """Issue 30 item 3's table: per task and variant the projected CPU time to ``step`` env
+    steps, the IQM over seeds at ``step`` (a) and at the CPU time ``base`` needs for ``step``
+    (b: the last evaluation whose projected time is within it), each as a fraction of
+    DreamerV3's published mean at ``step``; then the choice rule of
+    ``results/dmc-single-task/train-ratio/README.md``: the highest mean over the tasks of b's
+    fraction, the cheaper of two within 10%. ``costs``: a folder of ``<task>.json`` files of
+    ``benchmarks/train_throughput.py``. Written to ``OUT/cpu_time.md``."""
+    lines = ["| task | variant | CPU min to 100k | IQM at 100k | fraction | IQM at equal CPU time "
+             "| at env steps | fraction |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    fractions: dict[str, list[float]] = {v: [] for v in variants}
+    minutes: dict[str, list[float]] = {v: [] for v in variants}
+    for task in tasks:
+        table = load_costs(os.path.join(costs, f"{task}.json"))
+        xs, ys = load_reference(scores_path, TASKS[task])
+        ref = reference_at(xs, ys, step)
+        runs = {}
+        for v in [base, *variants]:
+            folder = os.path.join(out, task, v)
+            found = plots.find_runs(folder) if os.path.isdir(folder) else []
+            if found:
+                runs[v] = found[0]
+        if base not in runs:
+            raise ValueError(f"{task}: no run of the base variant {base!r} in {out}")
+        b_steps, b_sec = cpu_seconds(runs[base], table[COST_PROGRAMS[base]])
+        budget = float(np.interp(step, b_steps, b_sec))
+        for v in variants:
+            if v not in runs:
+                continue
+            v_steps, v_sec = cpu_seconds(runs[v], table[COST_PROGRAMS[v]])
+            total = float(np.interp(step, v_steps, v_sec, right=np.nan))
+            a, _ = score_at(runs[v], step)
+            within = v_steps[v_sec <= budget + 1e-9]
+            at_budget = float(within.max()) if within.size else float("nan")
+            b, _ = score_at(runs[v], at_budget) if within.size else (float("nan"), 0)
+            fractions[v].append(b / ref)
+            minutes[v].append(total / 60)
+            lines.append(f"| {task} | {v} | {_fmt(total / 60)} | {_fmt(a)} | {_fmt(a / ref, 3)} "
+                         f"| {_fmt(b)} | {_fmt(at_budget)} | {_fmt(b / ref, 3)} |")
+    means = {v: float(np.mean(f)) for v, f in fractions.items()
+             if len(f) == len(tasks) and np.all(np.isfinite(f))}
+    choice = choose(means, {v: float(np.sum(minutes[v])) for v in means}) if means else \
+        "none (no variant has every task's score)"
+    text = "\n".join(lines) + "\n\n" + "".join(
+        f"- {v}: mean fraction at equal CPU time {m:.3f}, CPU min to 100k "
+        f"{np.sum(minutes[v]):.0f} over the tasks\n" for v, m in means.items())
+    text += f"\nChoice (the rule fixed in the design): **{choice}**\n"
+    with open(os.path.join(out, "cpu_time.md"), "w") as f:
+        f.write(text)
+    return text
+
+
+def choose(means: dict[str, float], cost: dict[str, float]) -> str:
+    """The variant with the highest mean fraction; of those within 10% of it (relative), the
+    one of least CPU cost."""
+    best = max(means.values())
+    close = [v for v, m in means.items() if m >= best - 0.1 * abs(best)]
+    return min(close, key=lambda v: cost[v])
 
 
 def run_command(out: str, task: str, variant: str, args) -> list[str]:
@@ -238,6 +340,9 @@ def main(argv=None) -> int:
     p.add_argument("--parallel", type=int, default=1,
                    help="runs at once (default 1: one after another)")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--cpu-costs", default=None, metavar="DIR",
+                   help="a folder of benchmarks/train_throughput.py JSON files, <task>.json: "
+                        "adds OUT/cpu_time.md (return at equal projected CPU time, item 3)")
     args = p.parse_args(argv)
     if args.parallel < 1:
         print(f"--parallel={args.parallel} is invalid: allowed an integer >= 1", file=sys.stderr)
@@ -259,6 +364,8 @@ def main(argv=None) -> int:
         if rc:
             return rc
     print(report(args.out, tasks, variants, at, args.dreamerv3_scores))
+    if args.cpu_costs:
+        print(cpu_time_report(args.out, tasks, variants, args.cpu_costs, args.dreamerv3_scores))
     return 0
 
 

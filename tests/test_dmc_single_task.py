@@ -117,3 +117,49 @@ def test_parallel_runs_every_pair_logs_each_and_passes_sigterm_on(bench, tmp_pat
     assert rc == -signal.SIGTERM and time.monotonic() - t0 < 20
     assert (tmp_path / "starts").read_text().count("start") == 2
     assert not (tmp_path / "o" / "c" / "z.log").exists()
+
+
+def _config(folder: Path, train_steps: int):
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = dict(train=dict(num_envs=2, train_steps=train_steps, seed_steps=2000),
+               env=dict(action_repeat=2))
+    (folder / "config.json").write_text(json.dumps(dict(config=cfg)))
+
+
+def test_cpu_time_report_projects_each_run_and_applies_the_choice_rule(bench, tmp_path):
+    scores = _scores(tmp_path / "s.json.gz")  # DreamerV3 mean 210 at 20k env steps
+    out, costs = tmp_path / "out", tmp_path / "costs"
+    costs.mkdir()
+    rows = [dict(variant="v3", update_ms=100.0, collect_ms_per_step=4.0, evaluate_s=2.0),
+            dict(variant="v3_len64", update_ms=200.0, collect_ms_per_step=4.0, evaluate_s=2.0)]
+    (costs / "cheetah_run.json").write_text(json.dumps(dict(rows=rows)))
+
+    def run(variant, train_steps, returns):  # epochs of 4,000 env steps, each evaluated
+        _run(out / "cheetah_run" / variant,
+             {s: [(4000 * (i + 1), r + s) for i, r in enumerate(returns)] for s in range(3)})
+        _config(out / "cheetah_run" / variant, train_steps)
+
+    run("v3", 25, [10.0, 20.0, 30.0, 40.0, 50.0])
+    run("v3_r4", 100, [20.0, 40.0, 60.0, 80.0, 100.0])
+    run("v3_r4_len64", 100, [30.0, 60.0, 90.0, 120.0, 150.0])
+    # an epoch of v3: 25 x 2 envs updates x 0.1 s + 1,000 agent steps x 4 ms + 2 s = 11 s
+    steps, sec = bench.cpu_seconds(bench.plots.find_runs(out / "cheetah_run" / "v3")[0],
+                                   rows[0])
+    np.testing.assert_allclose(steps, [4000, 8000, 12000, 16000, 20000])
+    np.testing.assert_allclose(sec, 11.0 * np.arange(1, 6))
+    text = bench.cpu_time_report(str(out), ["cheetah_run"], ["v3", "v3_r4", "v3_r4_len64"],
+                                 str(costs), str(scores), step=20000)
+    table = {line.split("|")[2].strip(): [c.strip() for c in line.split("|")[1:-1]]
+             for line in text.split("\n\n")[0].splitlines()[2:]}
+    # v3_r4: epochs of 20 + 4 + 2 = 26 s (130 s to 20k); within v3's 55 s: 2 epochs, at 8k: 41
+    assert table["v3_r4"][2:8] == ["2", "101", "0.481", "41", "8000", "0.195"]
+    # v3_r4_len64: 40 + 4 + 2 = 46 s an epoch; within 55 s: one, at 4k: 31
+    assert table["v3_r4_len64"][5:8] == ["31", "4000", "0.148"]
+    assert table["v3"][5:8] == ["51", "20000", "0.243"]
+    assert "Choice (the rule fixed in the design): **v3**" in text
+    assert (out / "cpu_time.md").read_text() == text
+
+
+def test_choice_rule_takes_the_cheaper_of_two_within_ten_percent(bench):
+    assert bench.choose({"a": 0.50, "b": 0.46, "c": 0.2}, {"a": 9.0, "b": 3.0, "c": 1.0}) == "b"
+    assert bench.choose({"a": 0.50, "b": 0.44}, {"a": 9.0, "b": 3.0}) == "a"
