@@ -6,8 +6,10 @@
 
 Vanilla Dreamer (no task input) of hip_jax on DMC single tasks, one run folder per task and
 variant (``OUT/<task>/<variant>``, seeds vmapped in one ``python -m hip_jax.run`` process each,
-one after another, or ``--parallel N`` at once on a GPU; a folder that exists is continued with
-``--extend``, so an interrupted benchmark resumes), then a report beside DreamerV3's own curves:
+one after another, or ``--parallel N`` at once on a GPU, each logging to
+``OUT/<task>/<variant>.log``; a SIGTERM to the script reaches the runs, which checkpoint and
+stop; a folder that exists is continued with ``--extend``, so an interrupted benchmark resumes),
+then a report beside DreamerV3's own curves:
 
 - ``OUT/dmc_single_task.md``: per task and variant the IQM over seeds of the evaluation return
   at each ``--at`` step (the last evaluation at or before it; ``-`` until every seed is there),
@@ -223,19 +225,11 @@ def run_command(out: str, task: str, variant: str, args) -> list[str]:
 
 
 def run_all(out: str, pairs: list[tuple[str, str]], args) -> int:
-    """Run every ``(task, variant)``: one after another (``--parallel 1``, the CPU's way: each
-    run has every core), or up to ``--parallel`` processes at once (a GPU, where one run of a
-    few seeds is latency-bound), each logging to ``OUT/<task>/<variant>.log``; a SIGTERM is
-    passed on to the runs (each checkpoints its last chunk and stops) and starts no new one."""
-    if args.parallel == 1:
-        for task, variant in pairs:
-            cmd = run_command(out, task, variant, args)
-            print(" ".join(cmd), flush=True)
-            rc = subprocess.call(cmd)
-            if rc:
-                print(f"{task} {variant}: exit {rc}", file=sys.stderr)
-                return rc
-        return 0
+    """Run every ``(task, variant)``, up to ``--parallel`` processes at once (1: one after
+    another, the CPU's way, each run with every core; more on a GPU, where one run of a few
+    seeds is latency-bound), each logging to ``OUT/<task>/<variant>.log``. A failed run does not
+    stop the others; the first failure's exit code is returned. A SIGTERM is passed on to the
+    running runs (each checkpoints its last chunk and stops) and starts no new one."""
     todo, running, failed = list(pairs), [], 0
 
     def stop(signum, frame):  # pass SIGTERM on: each run checkpoints its chunk and stops

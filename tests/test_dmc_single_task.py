@@ -82,10 +82,12 @@ def test_bad_names_exit_2(bench, tmp_path, capsys):
     assert bench.main([str(tmp_path), "--dreamerv3-scores", scores, "--at", "50k"]) == 2
 
 
-def test_parallel_runs_every_pair_logs_each_and_passes_sigterm_on(bench, tmp_path, monkeypatch):
-    """``--parallel``: every (task, variant) runs, at most N at once, each logging to
-    ``OUT/<task>/<variant>.log``; a failed run's exit code is returned; a SIGTERM reaches the
-    running runs and starts no new one."""
+@pytest.mark.parametrize("parallel", [1, 2])
+def test_parallel_runs_every_pair_logs_each_and_passes_sigterm_on(bench, tmp_path, monkeypatch,
+                                                                  parallel):
+    """``--parallel``: every (task, variant) runs, at most N at once (1: one after another),
+    each logging to ``OUT/<task>/<variant>.log``; a failed run's exit code is returned and the
+    others still run; a SIGTERM reaches the running runs and starts no new one."""
     import signal
     import sys
     import threading
@@ -99,11 +101,11 @@ def test_parallel_runs_every_pair_logs_each_and_passes_sigterm_on(bench, tmp_pat
     monkeypatch.setattr(bench, "run_command", lambda out, task, variant, args: [
         sys.executable, "-c", script, str(tmp_path / "starts"), f"{task}-{variant}",
         *map(str, plan.get((task, variant), (30.0, 0)))])
-    args = SimpleNamespace(parallel=2)
+    args = SimpleNamespace(parallel=parallel)
     assert bench.run_all(str(tmp_path / "o"), list(plan), args) == 3
     for task, variant in plan:
         assert (tmp_path / "o" / task / f"{variant}.log").read_text().strip() == f"{task}-{variant}"
-    # two long runs and a third waiting: SIGTERM stops the two, the third never starts
+    # long runs, N of them running and the rest waiting: SIGTERM stops the N, no other starts
     long = [("c", "x"), ("c", "y"), ("c", "z")]
     (tmp_path / "starts").unlink()
     timer = threading.Timer(2.0, lambda: signal.raise_signal(signal.SIGTERM))
@@ -115,7 +117,7 @@ def test_parallel_runs_every_pair_logs_each_and_passes_sigterm_on(bench, tmp_pat
     finally:
         signal.signal(signal.SIGTERM, old)
     assert rc == -signal.SIGTERM and time.monotonic() - t0 < 20
-    assert (tmp_path / "starts").read_text().count("start") == 2
+    assert (tmp_path / "starts").read_text().count("start") == parallel
     assert not (tmp_path / "o" / "c" / "z.log").exists()
 
 
