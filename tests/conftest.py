@@ -96,6 +96,11 @@ def random_batch(key, b=TINY.batch_size, length=TINY.seq_len, n=TINY.context_siz
         ctx_next_obs=nrm(ks[7], (b, n, OBS)), ctx_mask=jnp.ones((b, n)).at[0, :3].set(0.0))
 
 
+def abs_sum(tree) -> float:
+    """The sum of |x| over every leaf of a pytree (0.0 exactly when no gradient reached it)."""
+    return sum(float(jnp.abs(x).sum()) for x in jax.tree_util.tree_leaves(tree))
+
+
 def behavior_setup(n: int = 12):
     """The behaviour tests' tiny HiP-Dreamer (obs 5, action 2), its fresh state and ``n``
     random imagination starts with a random ``l``: ``(cfg, agent, state, start, task)``."""

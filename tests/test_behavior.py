@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import abs_sum as _abs_sum
 from conftest import behavior_setup
 
 from hip_jax.config import AgentConfig
@@ -51,10 +52,6 @@ def actor_setup():
     grad_fn = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2, 3, 4), has_aux=True))
     out = grad_fn(state.actor_params, state.wm_params, state.target_params, start, task)
     return cfg, agent, state, start, task, out
-
-
-def _abs_sum(tree):
-    return sum(float(jnp.abs(x).sum()) for x in jax.tree_util.tree_leaves(tree))
 
 
 def test_actor_loss_only_trains_the_actor(actor_setup):

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import behavior_setup
+from conftest import abs_sum, behavior_setup
 
 from hip_jax import experiments
 from hip_jax.config import BEHAVIORS, AgentConfig
@@ -219,8 +219,4 @@ def test_reinforce_baseline_from_the_rollout_is_the_target_critic_recomputed(set
     for a, b in zip(jax.tree_util.tree_leaves(g_out), jax.tree_util.tree_leaves(g_ref),
                     strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
-    assert _abs_sum_leaves(g_out) > 0
-
-
-def _abs_sum_leaves(tree):
-    return sum(float(jnp.abs(x).sum()) for x in jax.tree_util.tree_leaves(tree))
+    assert abs_sum(g_out) > 0
