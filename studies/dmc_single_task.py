@@ -297,7 +297,8 @@ def report(out: str, tasks, variants, at, scores_path: str) -> str:
         ax.set_xlabel("env steps")
         ax.set_xlim(0, 1.05 * right)  # the reference runs on to 500k
     axes[0][0].set_ylabel("evaluation return")
-    axes[0][0].legend(fontsize=7)
+    for ax in axes[0]:  # each panel names its own variants (a task may lack one)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(os.path.join(out, "dmc_single_task.png"), dpi=120)
     table = "\n".join(lines) + "\n"
