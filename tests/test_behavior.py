@@ -6,8 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import abs_sum as _abs_sum
-from conftest import behavior_setup
+from conftest import abs_sum, behavior_setup
 
 from hip_jax.config import AgentConfig
 from hip_jax.model import behavior, losses
@@ -57,11 +56,11 @@ def actor_setup():
 def test_actor_loss_only_trains_the_actor(actor_setup):
     _, _, state, _, _, ((_, _), grads) = actor_setup
     g_actor, g_wm, g_target, g_start, g_task = grads
-    assert _abs_sum(g_actor) > 0
+    assert abs_sum(g_actor) > 0
     assert "task_inference" in state.wm_params["params"]  # set encoder is in the world model
-    assert _abs_sum(g_wm) == 0.0  # world model and set encoder untouched
-    assert _abs_sum(g_target) == 0.0
-    assert _abs_sum(g_start) == 0.0 and _abs_sum(g_task) == 0.0
+    assert abs_sum(g_wm) == 0.0  # world model and set encoder untouched
+    assert abs_sum(g_target) == 0.0
+    assert abs_sum(g_start) == 0.0 and abs_sum(g_task) == 0.0
 
 
 def test_l_is_fixed_over_the_horizon_and_weights_discount(actor_setup):
@@ -113,11 +112,11 @@ def test_value_loss_regresses_returns_and_only_trains_the_critic(actor_setup):
     value = agent.critic.apply(state.critic_params, aux.feat, aux.task)
     ref = np.mean(np.asarray(aux.weight) * 0.5 * (np.asarray(value) - np.asarray(aux.returns)) ** 2)
     np.testing.assert_allclose(loss, ref, rtol=1e-5)
-    assert _abs_sum(grads) > 0
+    assert abs_sum(grads) > 0
     # The targets carry no gradient into the actor's rollout.
     g_aux = jax.grad(lambda a: losses.value_loss(state.critic_params, a, critic=agent.critic))(
         aux)
-    assert _abs_sum(g_aux.returns) == 0.0
+    assert abs_sum(g_aux.returns) == 0.0
 
 
 @pytest.mark.parametrize("mode", ["soft", "hard"])
