@@ -24,7 +24,8 @@ ratios ours / peer) and ``OUT/peer_anytime.png`` (training-episode return agains
   even for proprioceptive tasks (for its logged videos; ``embodied/envs/dmc.py``). Variant
   ``peer_norender`` replaces dm_control's ``Physics.render`` by a function that returns a black
   frame of the same shape, inside the peer's process only (``RENDERLESS`` below), so both
-  figures are reported.
+  figures are reported; ``peer_ratio32_norender`` does the same at train ratio 32, where a
+  frame's 38 ms weighs more against the 1/32 update of each env step.
 - **hip_jax** runs ``python -m hip_jax.run --exp <task> --agent vanilla`` (no task input; the
   single-task entry) on the smoke preset, and on a size matched to the peer's (``hip_matched``:
   GRU 512, hidden 64, every MLP 64 wide, as ``size1m``'s ``deter 512, hidden 64, units 64``).
@@ -66,6 +67,7 @@ VARIANTS = {  # name: (system, extra arguments)
     "peer": ("peer", ()),
     "peer_norender": ("peer", ()),
     "peer_ratio32": ("peer", ("--run.train_ratio", "32")),
+    "peer_ratio32_norender": ("peer", ("--run.train_ratio", "32")),
     "hip_smoke": ("hip", ()),
     "hip_matched": ("hip", MATCHED),
 }
@@ -78,7 +80,7 @@ def peer_command(args, variant: str, seed: int, logdir: str) -> list[str]:
              "--jax.prealloc", "False", "--jax.compute_dtype", "float32", "--logdir", logdir,
              "--seed", str(seed), "--run.log_every", "30",
              *VARIANTS[variant][1]]
-    if variant == "peer_norender":
+    if variant.endswith("_norender"):
         return [args.peer_python, "-c", RENDERLESS, main, *flags]
     return [args.peer_python, main, *flags]
 
