@@ -72,6 +72,7 @@ VARIANTS = {  # name: (system, extra arguments)
     "hip_matched": ("hip", MATCHED),
 }
 POLL_S = 5.0
+PEER_ENVS = 16  # the peer's environments (configs.yaml, run.envs), so episodes end in rounds
 
 
 def peer_command(args, variant: str, seed: int, logdir: str) -> list[str]:
@@ -152,15 +153,18 @@ def watch(jobs: list[tuple[subprocess.Popen, list[float]]]) -> None:
 
 
 def peer_series(records: list[dict], times: list[float]) -> dict:
-    """Per record of the peer: wall s, env steps, the latest training-episode score, fps; and
-    its parameter count (the sum of its optimisers' ``*/param_count``)."""
+    """Per record of the peer: wall s, env steps, the training-episode return (the mean of its
+    latest :data:`PEER_ENVS` episodes, one round of its environments, as hip_jax's
+    ``train_return`` is the mean of an epoch's episodes), fps; and its parameter count (the sum
+    of its optimisers' ``*/param_count``). The peer writes one record per ended episode."""
     out = dict(t=[], steps=[], score=[], policy_fps=[], train_fps=[], params=None)
-    score = np.nan
+    episodes: list[float] = []
     for rec, t in zip(records, times, strict=False):
-        score = rec.get("episode/score", score)
+        if "episode/score" in rec:
+            episodes.append(float(rec["episode/score"]))
         out["t"].append(t)
         out["steps"].append(rec.get("step", np.nan))
-        out["score"].append(score)
+        out["score"].append(float(np.mean(episodes[-PEER_ENVS:])) if episodes else np.nan)
         out["policy_fps"].append(rec.get("fps/policy", np.nan))
         out["train_fps"].append(rec.get("fps/train", np.nan))
         counts = [v for k, v in rec.items() if k.endswith("/param_count")]
@@ -292,12 +296,13 @@ def plot(args, runs: dict, path: str) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4.2))
     colors = {}
-    for (variant, seed), run in sorted(runs.items()):
+    for (variant, _seed), run in sorted(runs.items()):
         s = run["series"]
+        first = variant not in colors
         color = colors.setdefault(variant, f"C{len(colors)}")
         t = np.asarray(s["t"], float) / 60.0
         y = np.asarray(s["score"], float)
-        ax.plot(t, y, color=color, marker=".", label=variant if seed == args.seeds[0] else None)
+        ax.plot(t, y, color=color, marker=".", label=variant if first else None)
     ax.set_xlabel("wall time (min, compilation included)")
     ax.set_ylabel("training-episode return")
     ax.set_title(f"{args.task}: return against wall time on this machine")

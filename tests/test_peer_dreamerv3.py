@@ -62,8 +62,10 @@ def test_report_reads_planted_runs_back(bench, tmp_path):
     # peer: 100 env steps at 60 s, 160 at 120 s (1 env step/s), fps/train 1,024 = 1 update/s
     _write(peer / "logdir" / "metrics.jsonl", [
         {"step": 100, "fps/train": 0.0, "train/opt/param_count": 640000.0},
-        {"step": 160, "fps/train": 1024.0, "episode/score": 3.5}])
-    (peer / "record_times.json").write_text(json.dumps(dict(times=[60.0, 120.0], returncode=143)))
+        {"step": 160, "fps/train": 1024.0},
+        *[{"step": 160, "episode/score": s} for s in [100.0] * 4 + [3.0] * 15 + [11.0]]])
+    (peer / "record_times.json").write_text(json.dumps(dict(times=[60.0, *[120.0] * 21],
+                                                            returncode=143)))
     hip = out / "hip_smoke" / "seed_0"
     _write(hip / "run" / "seed_0" / "metrics.jsonl", [
         dict(env_steps=6000, train_return=-5.0, eval_return=1.0, chunk_seconds=150.0),
@@ -73,6 +75,8 @@ def test_report_reads_planted_runs_back(bench, tmp_path):
     assert bench.main([str(out), "--variants", "peer,hip_smoke", "--seeds", "0",
                        "--report-only"]) == 0
     text = (out / "peer.md").read_text()
+    # its return: the mean of its latest 16 episodes (one round of its environments), not the
+    # latest one (11) nor all 20 (22.8)
     assert "| peer | 0 | 60 | 160 | 1.00 | 1.00 | 640,000 | 3.5 |" in text
     # hip: (10000 - 6000) / 40 s = 100 env steps/s, x 0.05 = 5 updates/s
     assert "| hip_smoke | 0 | 150 | 10,000 | 100.00 | 5.00 | 123,456 | 20.0 |" in text
