@@ -260,8 +260,10 @@ def report(args, runs: dict) -> str:
         return float(np.mean(v)) if v else np.nan
 
     how = "side by side, one core each" if args.side_by_side else "one after another, both cores"
+    run_commits = ", ".join(sorted({str(run.get("commit", "unrecorded")) for run in runs.values()}))
     lines = [f"# hip_jax against DreamerV3 on `{args.task}` ({args.minutes:g} min per run, {how})",
-             "", f"Commit {commit()}; peer checkout {args.peer}; seeds {args.seeds}.", "",
+             "", f"Runs at commit {run_commits}; report at {commit()}; peer checkout "
+             f"{args.peer or '(not given)'}; seeds {args.seeds}.", "",
              "| variant | seed | compile (s to first record) | env steps | env steps/s | "
              "updates/s | parameters | last training-episode return |",
              "|---|---|---|---|---|---|---|---|"]
@@ -346,7 +348,7 @@ def launch(args, variant: str, seed: int, cpu: int | None):
         meta = hip_facts(args.task, VARIANTS[variant][1])
     rec = records_path(system, folder, seed)
     proc, times = run_timed(cmd, os.path.join(folder, "output.log"), rec, args.minutes * 60, cpu)
-    return proc, times, folder, dict(meta, command=cmd)
+    return proc, times, folder, dict(meta, command=cmd, commit=commit())
 
 
 def main(argv=None) -> int:
