@@ -50,6 +50,8 @@ import time
 import numpy as np
 from _common import commit
 
+from hip_jax.runs import children
+
 # The peer's process without its per-step rendering: dm_control's Physics.render returns a
 # black frame of the requested size (the peer asks for 64 x 64); then its main.py as a script.
 RENDERLESS = (
@@ -123,7 +125,7 @@ def run_timed(cmd: list[str], log_path: str, rec_path: str, seconds: float,
         cmd = ["taskset", "-c", str(cpu), *cmd]
     log = open(log_path, "w")
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
+    proc = children.popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                             cwd=os.path.dirname(log_path))
     proc.hip_deadline = time.time() + seconds  # type: ignore[attr-defined]
     proc.hip_rec = rec_path  # type: ignore[attr-defined]

@@ -40,6 +40,8 @@ import sys
 import time
 from pathlib import Path
 
+from hip_jax.runs import children
+
 EXP = "halfcheetah_target_velocity_pair_inter"
 VARIANTS: dict[str, list[str]] = {
     # Dreamer v1, the paper's behaviour
@@ -88,7 +90,7 @@ def run_all(out: Path, variants: list[str], stage: int, jobs: int, preset: str =
             cmd = command(out, v, stage, preset=preset, env_steps=env_steps, extend=extend)
             log.write(" ".join(cmd) + "\n")
             log.flush()
-            running.append((v, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT),
+            running.append((v, children.popen(cmd, stdout=log, stderr=subprocess.STDOUT),
                             time.time(), log))
             print(f"started {v}", flush=True)
         time.sleep(5)

@@ -51,6 +51,7 @@ import time
 import numpy as np
 
 from hip_jax.report import analysis, plots
+from hip_jax.runs import children
 
 # registry entry -> DreamerV3's task name in its scores file
 TASKS = {"pendulum_swingup": "dmc_pendulum_swingup", "cup_catch": "dmc_ball_in_cup_catch",
@@ -245,7 +246,7 @@ def run_all(out: str, pairs: list[tuple[str, str]], args) -> int:
             print(" ".join(cmd), flush=True)
             os.makedirs(os.path.join(out, task), exist_ok=True)
             log = open(os.path.join(out, task, f"{variant}.log"), "a")
-            running.append((task, variant, log, subprocess.Popen(
+            running.append((task, variant, log, children.popen(
                 cmd, stdout=log, stderr=subprocess.STDOUT)))
         time.sleep(0.2)  # poll: a freed slot is refilled at once, a signal handled at once
         for item in [r for r in running if r[3].poll() is not None]:

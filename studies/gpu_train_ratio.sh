@@ -33,7 +33,8 @@ timeout --foreground -s TERM -k 100 "${LIMIT:-430}" $py studies/dmc_single_task.
   --dreamerv3-scores "$scores" --tasks pendulum_swingup,cheetah_run --variants "$variants" \
   --seeds 3 --env-steps 100000 --parallel "${PARALLEL:-6}"
 echo "study rc=$?"; date -u
-# a study killed by -k leaves its runs behind, and they would hold the folders on a warm machine
+# a study killed by -k: its runs get a second SIGTERM and stop at once (hip_jax.runs.children);
+# the backstop for any left, which would hold the folders on a warm machine
 pkill -9 -f -- "--out $runs/" && echo "killed the runs still alive"
 for f in "$runs"/*/*.log; do echo "== $f"; tail -n 3 "$f"; done
 tar -C "$(dirname "$runs")" -czf "$out/tr.tgz" --exclude='checkpoints' --exclude='*.npz' "$(basename "$runs")"
