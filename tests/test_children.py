@@ -28,7 +28,8 @@ PARENT = ("import subprocess, sys, time\n"
           "from hip_jax.runs import children\n"
           "mode, child, path = sys.argv[1:4]\n"
           "start = children.popen if mode == 'tied' else subprocess.Popen\n"
-          "start([sys.executable, '-c', child, path])\n"
+          "proc = start([sys.executable, '-c', child, path])\n"
+          "open(path + '.pid', 'w').write(str(proc.pid))\n"
           "time.sleep(120)\n")
 
 # a study: dmc_single_task.run_all with two runs at once, each run the stand-in above
@@ -78,6 +79,8 @@ def test_a_tied_child_gets_sigterm_when_its_parent_is_sigkilled(tmp_path):
                                      path, 1)
     try:
         assert _wait(path, "term", 1, 30), _lines(path)
+        # the tie execs the command: its pid is the one Popen gave
+        assert pids == [int((tmp_path / "tied.pid").read_text())]
     finally:
         _reap(pids)
 

@@ -12,7 +12,6 @@ SIGTERM, its last chunk checkpointed. Elsewhere the children are started as befo
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import subprocess
@@ -20,28 +19,25 @@ import sys
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
-
-def _prctl():
-    """libc's ``prctl``, looked up in the parent: the child between fork and exec should call
-    it, not load it (the parent may have threads, holding locks a lookup could need)."""
-    try:
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
+# The child's first program: ties itself to the parent, then becomes the command (``exec``
+# keeps the tie, the pid, the environment and the folder). Done in a program of its own rather
+# than in ``preexec_fn``, which would make ``subprocess`` fork the parent (jax's threads
+# included: jax warns of a deadlock) instead of spawning the child.
+TIE = ("import ctypes, os, sys\n"
+       "parent, signum = int(sys.argv[1]), int(sys.argv[2])\n"
+       "try:\n"
+       "    prctl = ctypes.CDLL(None, use_errno=True).prctl\n"
+       f"    tied = prctl({PR_SET_PDEATHSIG}, signum, 0, 0, 0) == 0\n"
+       "except (OSError, AttributeError):\n"
+       "    tied = False\n"
+       "if tied and os.getppid() != parent:  # the parent died before the tie: do not start\n"
+       "    sys.exit(128 + signum)\n"
+       "os.execvp(sys.argv[3], sys.argv[3:])\n")
 
 
 def popen(cmd, *, signum: int = signal.SIGTERM, **kwargs) -> subprocess.Popen:
     """``subprocess.Popen(cmd, **kwargs)`` whose child receives ``signum`` when the calling
-    process dies (Linux; elsewhere a plain ``Popen``)."""
-    prctl = _prctl() if sys.platform.startswith("linux") else None
-    if prctl is not None:
-        parent = os.getpid()
-
-        def tie() -> None:  # in the child, between fork and exec
-            # the parent died before the tie: do not start (a signal sent now would meet the
-            # parent's inherited handler, not the run's)
-            if prctl(PR_SET_PDEATHSIG, int(signum), 0, 0, 0) == 0 and os.getppid() != parent:
-                os._exit(128 + int(signum))
-
-        kwargs["preexec_fn"] = tie
+    process dies (Linux; elsewhere a plain ``Popen``). The child's pid is the command's."""
+    if sys.platform.startswith("linux"):
+        cmd = [sys.executable, "-c", TIE, str(os.getpid()), str(int(signum)), *cmd]
     return subprocess.Popen(cmd, **kwargs)
