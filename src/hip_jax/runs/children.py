@@ -22,7 +22,8 @@ PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 # The child's first program: ties itself to the parent, then becomes the command (``exec``
 # keeps the tie, the pid, the environment and the folder). Done in a program of its own rather
 # than in ``preexec_fn``, which would make ``subprocess`` fork the parent (jax's threads
-# included: jax warns of a deadlock) instead of spawning the child.
+# included: jax warns of a deadlock) instead of spawning the child. ``-I -S``: the least of a
+# start (no site packages, no PYTHON* variables; the command still gets the environment).
 TIE = ("import ctypes, os, sys\n"
        "parent, signum = int(sys.argv[1]), int(sys.argv[2])\n"
        "try:\n"
@@ -39,5 +40,5 @@ def popen(cmd, *, signum: int = signal.SIGTERM, **kwargs) -> subprocess.Popen:
     """``subprocess.Popen(cmd, **kwargs)`` whose child receives ``signum`` when the calling
     process dies (Linux; elsewhere a plain ``Popen``). The child's pid is the command's."""
     if sys.platform.startswith("linux"):
-        cmd = [sys.executable, "-c", TIE, str(os.getpid()), str(int(signum)), *cmd]
+        cmd = [sys.executable, "-I", "-S", "-c", TIE, str(os.getpid()), str(int(signum)), *cmd]
     return subprocess.Popen(cmd, **kwargs)
