@@ -25,7 +25,7 @@ ratios ours / peer) and ``OUT/peer_anytime.png`` (training-episode return agains
   ``peer_norender`` replaces dm_control's ``Physics.render`` by a function that returns a black
   frame of the same shape, inside the peer's process only (``RENDERLESS`` below), so both
   figures are reported; ``peer_ratio32_norender`` does the same at train ratio 32, where a
-  frame's 38 ms weighs more against the 1/32 update of each env step.
+  frame (38-84 ms) weighs more against the 1/32 update of each env step.
 - **hip_jax** runs ``python -m hip_jax.run --exp <task> --agent vanilla`` (no task input; the
   single-task entry) on the smoke preset, and on a size matched to the peer's (``hip_matched``:
   GRU 512, hidden 64, every MLP 64 wide, as ``size1m``'s ``deter 512, hidden 64, units 64``).
