@@ -69,6 +69,11 @@ VARIANTS = {
     "v3_r4_size1m": (*V3, "train.train_steps=100", "agent.deter_size=512",
                      "agent.hidden_size=64", "agent.units=64", "agent.stoch_size=32",
                      "agent.latent_classes=4"),
+    # results/dmc-single-task/imag-returns/: v3 with DreamerV3's imagination loss and acting
+    # (configs.yaml imag_loss slowtar False; agent.py lambda_return rew[:, 1:]; the policy's
+    # sample acts, no added noise)
+    "v3_faithful": (*V3, "agent.imag_critic=online", "agent.imag_returns=next",
+                    "agent.expl_noise=0.0"),
 }
 
 
@@ -119,7 +124,8 @@ def wall_seconds(run: plots.AgentRuns) -> float:
 # variant -> the label of its programs in ``benchmarks/train_throughput.py``'s JSON (the train
 # ratio changes how many updates an epoch runs, not what one costs)
 COST_PROGRAMS = {"v1_v3tanh": "v1_v3tanh", "v3": "v3", "v3_tanh": "v3_tanh", "v3_r4": "v3",
-                 "v3_r16": "v3", "v3_r4_len64": "v3_len64", "v3_r4_size1m": "v3_size1m"}
+                 "v3_r16": "v3", "v3_r4_len64": "v3_len64", "v3_r4_size1m": "v3_size1m",
+                 "v3_faithful": "v3"}
 
 
 def load_costs(path: str) -> dict[str, dict]:

@@ -220,3 +220,79 @@ def test_reinforce_baseline_from_the_rollout_is_the_target_critic_recomputed(set
                     strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
     assert abs_sum(g_out) > 0
+
+
+def test_next_returns_are_dreamerv3s_lambda_return(setup):
+    """``imag_returns="next"`` against DreamerV3's ``lambda_return`` (``dreamerv3/agent.py`` at
+    e3f0224: ``interm = rew[:, 1:] + (1 - cont) * live * boot[:, 1:]``, then
+    ``interm + live * cont * ret``), written out in float64 on the rollout's own rewards and
+    values with the start state prepended (x_0), one return per action from the start on; the
+    weights are DreamerV3's ``cumprod(disc * con) / disc`` divided by the start's ``con``;
+    the actor's loss and gradients equal the objective built the long way, each action at x_k
+    with the critic's ``v(x_k)`` as baseline, and the critic learns at x_0..x_{H-1}."""
+    cfg, agent, state, start, task = setup
+    c = dataclasses.replace(cfg, imag_returns="next", actor_grad="reinforce", actor_entropy=3e-4,
+                            return_norm="percentile")
+    kw = dict(cfg=c, model=agent.model, actor=agent.actor, critic=agent.critic)
+    key, h, n = jax.random.PRNGKey(6), c.horizon, 12
+    ro = jax.jit(lambda p: losses.imagined_returns(p, state.wm_params, state.target_params,
+                                                   start, task, key, **kw))(state.actor_params)
+    assert ro.returns.shape == ro.weight.shape == (h, n)
+    v_start = agent.critic.apply(state.target_params, features(start), task)
+    np.testing.assert_allclose(ro.start_value, v_start, rtol=1e-5, atol=1e-7)
+    rew = np.concatenate([np.zeros((1, n)), np.asarray(ro.reward, np.float64)], 0).T
+    val = np.concatenate([np.asarray(v_start, np.float64)[None],
+                          np.asarray(ro.value, np.float64)], 0).T  # [N, H + 1]
+    live, cont = np.full((n, h), c.discount), np.full((n, h), c.lambda_)
+    interm = rew[:, 1:] + (1 - cont) * live * val[:, 1:]
+    rets = [val[:, -1]]
+    for t in reversed(range(h)):
+        rets.append(interm[:, t] + live[:, t] * cont[:, t] * rets[-1])
+    np.testing.assert_allclose(np.asarray(ro.returns).T, np.stack(rets[::-1][:-1], 1),
+                               rtol=1e-5, atol=1e-5)
+    con = np.full((n, h + 1), c.discount)  # contdisc: disc 1, the discount in con
+    np.testing.assert_allclose(np.asarray(ro.weight).T, (np.cumprod(con, 1) / con[:, :1])[:, :h],
+                               rtol=1e-6)
+
+    def long_way(p):
+        r = losses.imagined_returns(jax.lax.stop_gradient(p), state.wm_params,
+                                    state.target_params, start, task, key, **kw)
+        scale, _ = behavior.return_scale(c, behavior.init_norm(c), r.returns, r.share)
+        at = jnp.concatenate([features(start)[None], r.feat[:-1]], 0)  # x_0..x_{H-1}
+        task_at = jnp.broadcast_to(task, at.shape[:2] + task.shape[-1:])
+        mean, std = agent.actor.apply(p, at, task_at)
+        baseline = agent.critic.apply(state.target_params, at, task_at)
+        objective, _ = losses.policy_objective(
+            c.actor_dist, c.actor_grad, c.actor_grad_mix, c.actor_entropy, r.returns,
+            baseline, r.traj.raw, mean, std, scale)
+        return -jnp.mean(r.weight * objective), at
+
+    short = lambda p: losses.actor_loss(p, state.wm_params, state.target_params, start, task,
+                                        key, **kw)
+    (l_ref, at), g_ref = jax.jit(jax.value_and_grad(long_way, has_aux=True))(state.actor_params)
+    (l_out, aux), g_out = jax.jit(jax.value_and_grad(short, has_aux=True))(state.actor_params)
+    np.testing.assert_allclose(l_out, l_ref, rtol=1e-5, atol=1e-7)
+    for a, b in zip(jax.tree_util.tree_leaves(g_out), jax.tree_util.tree_leaves(g_ref),
+                    strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8)
+    assert abs_sum(g_out) > 0
+    np.testing.assert_allclose(aux.feat, at, rtol=1e-6)
+    assert aux.returns.shape == aux.weight.shape == aux.task.shape[:2] == (h, n)
+
+
+def test_imag_critic_online_bootstraps_from_the_critic_itself(setup):
+    """``imag_critic="online"`` hands the critic's own parameters to imagination (DreamerV3's
+    ``slowtar: False``), the default the target critic's; with the two apart, the returns
+    differ, and the slow regulariser still reads the target critic."""
+    from hip_jax.model import update
+
+    cfg, agent, state, start, task = setup
+    online = Agent(dataclasses.replace(cfg, imag_critic="online"), OBS, A)
+    moved = state.replace(target_params=jax.tree_util.tree_map(lambda x: x + 0.1,
+                                                                state.critic_params))
+    assert update.imag_critic(online, moved) is moved.critic_params
+    assert update.imag_critic(agent, moved) is moved.target_params
+    kw = dict(cfg=cfg, model=agent.model, actor=agent.actor, critic=agent.critic)
+    ret = jax.jit(lambda p: losses.imagined_returns(
+        moved.actor_params, moved.wm_params, p, start, task, jax.random.PRNGKey(7), **kw).returns)
+    assert float(jnp.max(jnp.abs(ret(moved.critic_params) - ret(moved.target_params)))) > 1e-4

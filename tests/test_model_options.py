@@ -220,6 +220,7 @@ def test_config_json_lists_the_model_fields_only_when_they_are_set():
     ("unimix", 1.0, "[0, 1)"), ("unimix", -0.1, "[0, 1)"), ("kl_dyn_scale", -1.0, ">= 0"),
     ("kl_rep_scale", float("inf"), ">= 0"), ("value_slowreg", -0.5, ">= 0"),
     ("symlog_obs", 1, "true or false"), ("head_zero_init", "yes", "true or false"),
+    ("imag_critic", "slow", "('target', 'online')"), ("imag_returns", "v3", "('arrival', 'next')"),
 ])
 def test_model_options_reject_bad_values(field, value, allowed):
     with pytest.raises(ValueError) as err:
@@ -249,7 +250,7 @@ PAPER = dict(
     model="dreamerv1", symlog_obs=False, reward_dist="normal", value_dist="normal",
     twohot_bins=255, head_zero_init=False, latent="gaussian", latent_classes=32, unimix=0.01,
     norm="none", activation="elu", kl_loss="balanced", kl_dyn_scale=0.5, kl_rep_scale=0.1,
-    value_slowreg=0.0,
+    value_slowreg=0.0, imag_critic="target", imag_returns="arrival",
 )
 # What the smaller presets change on top of it.
 SMALLER = dict(

@@ -39,10 +39,12 @@ NORMS = ("none", "layer", "rms")  # hip_jax.model.networks
 ACTIVATIONS = ("elu", "silu")
 SCALAR_DISTS = ("normal", "symexp_twohot")  # hip_jax.model.heads
 KL_LOSSES = ("balanced", "split")  # hip_jax.model.kl
+IMAG_CRITICS = ("target", "online")  # hip_jax.model.losses.imagined_returns
+IMAG_RETURNS = ("arrival", "next")
 
 __all__ = ["ACTIVATIONS", "ACTOR_DISTS", "ACTOR_GRADS", "BEHAVIORS", "COMPUTE_DTYPES",
-           "CONTEXT_PADDINGS", "KL_LOSSES", "LATENTS", "MODELS", "NORMS",
-           "RETURN_NORMS", "SCALAR_DISTS", "TARGET_UPDATES", "TASK_SOURCES", "AgentConfig"]
+           "CONTEXT_PADDINGS", "IMAG_CRITICS", "IMAG_RETURNS", "KL_LOSSES", "LATENTS", "MODELS",
+           "NORMS", "RETURN_NORMS", "SCALAR_DISTS", "TARGET_UPDATES", "TASK_SOURCES", "AgentConfig"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +134,8 @@ class AgentConfig:
     kl_dyn_scale: float = 0.5
     kl_rep_scale: float = 0.1
     value_slowreg: float = 0.0
+    imag_critic: str = "target"
+    imag_returns: str = "arrival"
     # Termination (Dreamer v1 ``pcont``).
     pcont: bool = False
     pcont_scale: float = 10.0
@@ -170,7 +174,7 @@ _CHOICES = {
     "behavior": tuple(BEHAVIORS), "actor_dist": ACTOR_DISTS, "actor_grad": ACTOR_GRADS,
     "return_norm": RETURN_NORMS, "model": tuple(MODELS), "latent": LATENTS, "norm": NORMS,
     "activation": ACTIVATIONS, "reward_dist": SCALAR_DISTS, "value_dist": SCALAR_DISTS,
-    "kl_loss": KL_LOSSES,
+    "kl_loss": KL_LOSSES, "imag_critic": IMAG_CRITICS, "imag_returns": IMAG_RETURNS,
 }
 _RULES = (
     *((one_of(allowed), (name,)) for name, allowed in _CHOICES.items()),

@@ -69,7 +69,8 @@ MODELS: dict[str, dict[str, Any]] = {
                       twohot_bins=255, head_zero_init=False, latent="gaussian",
                       latent_classes=32, unimix=0.01, norm="none", activation="elu",
                       kl_loss="balanced", kl_dyn_scale=0.5, kl_rep_scale=0.1, free_nats=3.0,
-                      value_slowreg=0.0, target_update="soft", target_tau=0.05),
+                      value_slowreg=0.0, target_update="soft", target_tau=0.05,
+                      imag_critic="target", imag_returns="arrival"),
     # DreamerV3's world model and critic (Hafner et al. 2023; the repository danijar/dreamerv3,
     # HEAD e3f0224 unless named): symlog inputs and targets (rssm.py Encoder symlog: True,
     # Decoder symlog_mse), symexp two-hot reward and value of 255 bins with zero-initialised
@@ -80,12 +81,19 @@ MODELS: dict[str, dict[str, Any]] = {
     # the dyn / rep split with free bits 1 (ec526b9 loss_scales dyn 0.5, rep 0.1, dyn_loss /
     # rep_loss free 1.0; HEAD: dyn 1.0, rssm free_nats 1.0), and the critic regularised
     # towards its EMA (agent.py imag_loss slowreg 1.0; configs.yaml slowvalue rate 0.02,
-    # every 1: our soft target critic with tau 0.02).
+    # every 1: our soft target critic with tau 0.02). Not yet DreamerV3's: its returns and
+    # REINFORCE baseline use the online critic (configs.yaml imag_loss slowtar: False;
+    # ``imag_critic="online"``) and the return at a state counts the rewards after it
+    # (agent.py lambda_return ``rew[:, 1:]``, ``adv = ret - tarval[:, :-1]``;
+    # ``imag_returns="next"``); the bundle keeps DreamerV2's two (target critic, the reward of
+    # reaching a state in its return) until a learning run has measured the switch
+    # (results/dmc-single-task/imag-returns/README.md).
     "dreamerv3": dict(symlog_obs=True, reward_dist="symexp_twohot", value_dist="symexp_twohot",
                       twohot_bins=255, head_zero_init=True, latent="categorical",
                       latent_classes=32, unimix=0.01, norm="layer", activation="silu",
                       kl_loss="split", kl_dyn_scale=0.5, kl_rep_scale=0.1, free_nats=1.0,
-                      value_slowreg=1.0, target_update="soft", target_tau=0.02),
+                      value_slowreg=1.0, target_update="soft", target_tau=0.02,
+                      imag_critic="target", imag_returns="arrival"),
 }
 
 

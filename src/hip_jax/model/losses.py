@@ -55,10 +55,10 @@ class ActorAux(NamedTuple):
     """What the critic update needs from the actor's rollout (all without gradient), and the
     return-normalisation state after this update."""
 
-    feat: jax.Array  # [H - 1, N, F] imagined features the returns belong to
-    task: jax.Array | None  # [H - 1, N, T] task input at those steps
-    returns: jax.Array  # [H - 1, N]
-    weight: jax.Array  # [H - 1, N] cumulative discount times the start's mask, normalised
+    feat: jax.Array  # [T, N, F] the states the returns belong to (T: Rollout.returns)
+    task: jax.Array | None  # [T, N, T_l] task input at those steps
+    returns: jax.Array  # [T, N]
+    weight: jax.Array  # [T, N] cumulative discount times the start's mask, normalised
     metrics: dict
     norm: dict  # AgentState.norm after this update ({} without return normalisation)
 
@@ -69,11 +69,12 @@ class Rollout(NamedTuple):
     traj: Imagined
     feat: jax.Array  # [H, N, F]
     reward: jax.Array  # [H, N]
-    value: jax.Array  # [H, N] target critic
+    value: jax.Array  # [H, N] the critic of cfg.imag_critic at the imagined states
     pcont: jax.Array  # [H, N] discount of each step
-    returns: jax.Array  # [H - 1, N]
-    weight: jax.Array  # [H - 1, N] stop-gradient cumulative discount times the start's share
+    returns: jax.Array  # [T, N]: T = H - 1 ("arrival") or H ("next"), cfg.imag_returns
+    weight: jax.Array  # [T, N] stop-gradient cumulative discount times the start's share
     share: jax.Array  # [N] start mask scaled so that its mean is 1
+    start_value: jax.Array | None  # [N] the critic at the start ("next" only)
 
 
 def imagined_returns(actor_params, wm_params, target_params, start: RSSMState,
@@ -82,6 +83,17 @@ def imagined_returns(actor_params, wm_params, target_params, start: RSSMState,
                      start_mask: jax.Array | None = None, delta: jax.Array | None = None,
                      split: jax.Array | None = None) -> Rollout:
     """Imagine ``cfg.horizon`` steps from ``start`` with the actor and compute V_lambda.
+
+    ``target_params``: the critic the returns bootstrap from (``cfg.imag_critic``: the target
+    critic, or the online one passed here by :func:`hip_jax.model.update.behavior_step`).
+    ``cfg.imag_returns``: ``"arrival"`` (Dreamer v1, DreamerV2 ``lambda_return``): the return
+    of imagined state k counts the reward of reaching it, ``R_k = r_k + d_k ((1 - lambda)
+    v_{k+1} + lambda R_{k+1})`` for k < H - 1, so it is the return of action k (taken at the
+    state before); ``"next"`` (DreamerV3 ``agent.py`` ``lambda_return``, ``rew[:, 1:]``): the
+    return of a state counts the rewards after it, one per action taken there, from the start
+    on: ``R_k = r_k + d_k ((1 - lambda) v(x_{k+1}) + lambda R_{k+1})`` for k < H with x_0 the
+    start, x_{k+1} imagined state k and ``R_H = v(x_H)``, so v(x) excludes the reward of
+    reaching x and the action at x_k pairs with ``R_k - v(x_k)``.
 
     Only ``actor_params`` can receive gradient (through the sampled actions and the frozen
     dynamics). ``delta`` ``[H, N, A]``: added to the actions (:func:`action_gradients`);
@@ -109,15 +121,22 @@ def imagined_returns(actor_params, wm_params, target_params, start: RSSMState,
                                            method=WorldModel.pcont_logits))
     else:
         pcont = jnp.full_like(reward, cfg.discount)
-    returns = lambda_returns(reward[:-1], value[:-1], pcont[:-1], value[-1], cfg.lambda_,
-                             cfg.unroll)
-    weight = jnp.cumprod(jnp.concatenate([jnp.ones_like(pcont[:1]), pcont[:-2]], 0), 0)
+    start_value = None
+    if cfg.imag_returns == "next":
+        start_value = critic.apply(target_params, features(start), task)
+        before = jnp.concatenate([start_value[None], value[:-1]], 0)  # v(x_0..x_{H-1})
+        returns = lambda_returns(reward, before, pcont, value[-1], cfg.lambda_, cfg.unroll)
+        weight = jnp.cumprod(jnp.concatenate([jnp.ones_like(pcont[:1]), pcont[:-1]], 0), 0)
+    else:
+        returns = lambda_returns(reward[:-1], value[:-1], pcont[:-1], value[-1], cfg.lambda_,
+                                 cfg.unroll)
+        weight = jnp.cumprod(jnp.concatenate([jnp.ones_like(pcont[:1]), pcont[:-2]], 0), 0)
     n = returns.shape[1]
     m = jnp.ones((n,), returns.dtype) if start_mask is None else start_mask.astype(returns.dtype)
-    # mean over the valid starts and the H - 1 steps: sum(w * m * R) / (H - 1) / sum(m)
+    # mean over the valid starts and the T steps: sum(w * m * R) / T / sum(m)
     share = m * (n / jnp.maximum(jnp.sum(m), 1.0))  # exactly 1 for all when all are valid
     weight = sg(weight * share[None])
-    return Rollout(traj, feat, reward, value, pcont, returns, weight, share)
+    return Rollout(traj, feat, reward, value, pcont, returns, weight, share, start_value)
 
 
 def policy_objective(kind: str, grad: str, mix: float, entropy_weight: float,
@@ -176,25 +195,32 @@ def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
     norm = behavior.init_norm(cfg) if norm is None else norm
     scale, norm = behavior.return_scale(cfg, norm, returns, share)
     start_feat = sg(features(start))
+    t = returns.shape[0]  # one return per action: H - 1 ("arrival") or H ("next")
     extra = {}
     if cfg.actor_grad == "dynamics" and cfg.actor_entropy == 0:
         objective = returns if cfg.return_norm == "none" else returns / scale
     else:
-        # the policy where each step's action was taken: the start, then states 0..H-3
-        feat_prev = jnp.concatenate([start_feat[None], sg(ro.feat[:-2])], 0)
-        task_prev = None if traj.tasks is None else sg(traj.tasks[:-1])
+        # the policy where each step's action was taken: the start, then states 0..T-2
+        feat_prev = jnp.concatenate([start_feat[None], sg(ro.feat[:t - 1])], 0)
+        task_prev = None if traj.tasks is None else sg(traj.tasks[:t])
         mean, std = actor.apply(actor_params, feat_prev, task_prev)
-        # the target critic there (the REINFORCE baseline): the rollout's values at states
-        # 0..H-3 (value[:-2]) are it already, the same parameters and inputs (l is constant
-        # along a rollout), so only the start's is computed (-9% of an update's FLOPs)
-        task_start = None if task is None else sg(task)
-        baseline = jnp.concatenate(
-            [critic.apply(sg(target_params), start_feat, task_start)[None], sg(ro.value[:-2])], 0)
+        # the critic there (the REINFORCE baseline): the rollout's values at states 0..T-2
+        # are it already, the same parameters and inputs (l is constant along a rollout), so
+        # only the start's is computed (-9% of an update's FLOPs), unless the rollout has it
+        if ro.start_value is None:
+            task_start = None if task is None else sg(task)
+            start_value = critic.apply(sg(target_params), start_feat, task_start)
+        else:
+            start_value = ro.start_value
+        baseline = jnp.concatenate([sg(start_value)[None], sg(ro.value[:t - 1])], 0)
         objective, extra = policy_objective(
             cfg.actor_dist, cfg.actor_grad, cfg.actor_grad_mix, cfg.actor_entropy, returns,
-            baseline, traj.raw[:-1], mean, std, scale)
+            baseline, traj.raw[:t], mean, std, scale)
     loss = -jnp.mean(weight * objective)
-    tasks = None if traj.tasks is None else sg(traj.tasks[:-1])
+    tasks = None if traj.tasks is None else sg(traj.tasks[:t])
+    # the states the returns belong to, where the critic learns them
+    critic_feat = (sg(ro.feat[:-1]) if cfg.imag_returns == "arrival" else
+                   jnp.concatenate([start_feat[None], sg(ro.feat[:-1])], 0))
 
     def masked(x):  # mean over steps and valid starts
         x = x.reshape(x.shape[:2] + (-1,)).mean(-1)
@@ -210,7 +236,7 @@ def actor_loss(actor_params, wm_params, target_params, start: RSSMState,
         actor_mean_abs=jnp.mean(jnp.mean(jnp.abs(start_mean), -1) * share), **extra)
     if cfg.return_norm != "none":
         metrics["return_scale"] = scale
-    return loss, ActorAux(sg(ro.feat[:-1]), tasks, sg(returns), weight, metrics, norm)
+    return loss, ActorAux(critic_feat, tasks, sg(returns), weight, metrics, norm)
 
 
 def action_gradients(actor_params, wm_params, target_params, start: RSSMState,
@@ -220,9 +246,10 @@ def action_gradients(actor_params, wm_params, target_params, start: RSSMState,
     """Where the returns push the imagined actions (the saturated-pose diagnostics).
 
     The gradient of ``J = mean(weight * V_lambda)`` (the analytic actor objective of Dreamer v1,
-    whatever ``actor_grad`` is) with respect to each imagined action ``a_t`` (t < H - 1: the
-    last action reaches only the bootstrap), split into the part through the rewards (values
-    stop-gradient) and the part through the target critic's values (rewards stop-gradient):
+    whatever ``actor_grad`` is) with respect to each imagined action ``a_t`` (t < H - 1 with
+    ``imag_returns="arrival"``, whose last action reaches only the bootstrap), split into the
+    part through the rewards (values stop-gradient) and the part through the critic's values
+    (rewards stop-gradient):
     ``imag_grad_reward`` and ``imag_grad_value`` (mean |dJ/da| over the actions of valid starts)
     and the outwardness ``sum(g * a) / sum(|g| |a|)`` of each part and of the whole
     (``imag_outward_*``): > 0 pushes the actions towards the bounds, < 0 inwards. All share one
@@ -238,12 +265,14 @@ def action_gradients(actor_params, wm_params, target_params, start: RSSMState,
                               start_mask=start_mask, delta=delta, split=split)
         return jnp.mean(ro.weight * ro.returns), (ro.traj.actions, ro.share)
 
+    t = h - 1 if cfg.imag_returns == "arrival" else h  # the actions that reach a return
+
     # both parts in one (vmapped) backward pass: split 1 is the reward part, 0 the value part
     grads, (actions, share) = jax.vmap(jax.grad(objective, has_aux=True), in_axes=(None, 0))(
         zero, jnp.array([1.0, 0.0], jnp.float32))
-    g, a = grads[:, :-1], sg(actions[0, :-1])
+    g, a = grads[:, :t], sg(actions[0, :t])
     w = (share[0] > 0).astype(jnp.float32)[None, :, None]
-    count = jnp.maximum(jnp.sum(w) * (h - 1) * a_size, 1.0)
+    count = jnp.maximum(jnp.sum(w) * t * a_size, 1.0)
     out = {}
     for i, part in enumerate(("reward", "value")):
         out[f"imag_grad_{part}"] = jnp.sum(jnp.abs(g[i]) * w) / count

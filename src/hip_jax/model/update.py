@@ -37,6 +37,14 @@ def model_step(agent: Agent, state: AgentState, batch: Batch, key: jax.Array):
     return state.replace(wm_params=wm_params, wm_opt=wm_opt), (post, task), metrics
 
 
+def imag_critic(agent: Agent, state: AgentState):
+    """The critic parameters the imagined returns and the REINFORCE baseline use
+    (``AgentConfig.imag_critic``): the target critic (DreamerV2 ``_target_critic``), or the
+    online one (DreamerV3 ``configs.yaml`` ``imag_loss: {slowtar: False}``, whose slow critic
+    only regularises, ``value_slowreg``)."""
+    return state.critic_params if agent.cfg.imag_critic == "online" else state.target_params
+
+
 def behavior_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
                    task: jax.Array | None, key: jax.Array, mask: jax.Array | None = None):
     """One actor and one critic step imagined from every posterior state, target update.
@@ -49,7 +57,7 @@ def behavior_step(agent: Agent, state: AgentState, wm_params, post: RSSMState,
     task = None if task is None else flat(task)
     start_mask = None if mask is None else flat(mask)
     loss_fn = lambda p: losses.actor_loss(
-        p, wm_params, state.target_params, start, task, key, cfg=agent.cfg,
+        p, wm_params, imag_critic(agent, state), start, task, key, cfg=agent.cfg,
         model=agent.model, actor=agent.actor, critic=agent.critic, start_mask=start_mask,
         norm=state.norm)
     (a_loss, aux), a_grads = jax.value_and_grad(loss_fn, has_aux=True)(state.actor_params)
@@ -95,7 +103,7 @@ def behavior_diagnostics(agent: Agent, state: AgentState, batch: Batch, key: jax
     start = jax.tree_util.tree_map(lambda x: flat(jax.lax.stop_gradient(x)), post)
     task = None if task is None else flat(jax.lax.stop_gradient(task))
     out = losses.action_gradients(
-        state.actor_params, state.wm_params, state.target_params, start, task, imag_key,
+        state.actor_params, state.wm_params, imag_critic(agent, state), start, task, imag_key,
         cfg=agent.cfg, model=agent.model, actor=agent.actor, critic=agent.critic,
         start_mask=flat(batch.mask))
     return {k: jnp.asarray(v, jnp.float32) for k, v in out.items()}
