@@ -28,8 +28,10 @@ compare at equal env steps (the policy of hip_jax acts half as often).
 
 Variants (``--variants``, names of :data:`VARIANTS`): ``v1_v3tanh`` is today's agent (Dreamer v1's
 world model with the adopted behaviour ``dreamerv3_tanh``), ``v3`` DreamerV3's world model and
-critic with its actor (``agent.model=dreamerv3 agent.behavior=dreamerv3``), ``v3_tanh`` the same
-model with the adopted behaviour; sizes and train ratio are the preset's for these three. The
+critic with its actor as the bundles were until 2026-12-24 (``agent.model=dreamerv3
+agent.behavior=dreamerv3`` with :data:`PRE_SWITCH` and Dreamer v1's acting noise), ``v3_tanh``
+the same model with the adopted behaviour, ``v3_faithful`` the bundles as they are now
+(DreamerV3's imagination loss and acting); sizes and train ratio are the preset's. The
 ``v3_r*`` variants (issue 30 item 3) change the train ratio, the batch length or the model size
 of ``v3``; ``--cpu-costs DIR`` (``DIR/<task>.json`` from ``benchmarks/train_throughput.py
 --json``, measured on the CPU) adds ``OUT/cpu_time.md``: each run's projected CPU time
@@ -56,11 +58,16 @@ from hip_jax.runs import children
 # registry entry -> DreamerV3's task name in its scores file
 TASKS = {"pendulum_swingup": "dmc_pendulum_swingup", "cup_catch": "dmc_ball_in_cup_catch",
          "walker_walk": "dmc_walker_walk", "cheetah_run": "dmc_cheetah_run"}
-V3 = ("agent.model=dreamerv3", "agent.behavior=dreamerv3")
+# the bundles DreamerV3's recipe as it was until 2026-12-24 (item 2's runs, the train-ratio
+# study's design): DreamerV2's target critic in the returns, the reward of reaching a state in its
+# return, Dreamer v1's acting noise; the bundles themselves are DreamerV3's since then
+# (results/dmc-single-task/imag-returns/), the variant ``v3_faithful``
+PRE_SWITCH = ("agent.imag_critic=target", "agent.imag_returns=arrival")
+V3 = ("agent.model=dreamerv3", "agent.behavior=dreamerv3", *PRE_SWITCH, "agent.expl_noise=0.3")
 VARIANTS = {
     "v1_v3tanh": ("agent.behavior=dreamerv3_tanh",),
     "v3": V3,
-    "v3_tanh": ("agent.model=dreamerv3", "agent.behavior=dreamerv3_tanh"),
+    "v3_tanh": ("agent.model=dreamerv3", "agent.behavior=dreamerv3_tanh", *PRE_SWITCH),
     # issue 30 item 3 (results/dmc-single-task/train-ratio/): the v3 recipe at 4 and 16 times
     # the smoke preset's updates per epoch (25), DreamerV3's batch length, its size1m model
     "v3_r4": (*V3, "train.train_steps=100"),
@@ -71,9 +78,8 @@ VARIANTS = {
                      "agent.latent_classes=4"),
     # results/dmc-single-task/imag-returns/: v3 with DreamerV3's imagination loss and acting
     # (configs.yaml imag_loss slowtar False; agent.py lambda_return rew[:, 1:]; the policy's
-    # sample acts, no added noise)
-    "v3_faithful": (*V3, "agent.imag_critic=online", "agent.imag_returns=next",
-                    "agent.expl_noise=0.0"),
+    # sample acts, no added noise): the bundles as they are now
+    "v3_faithful": ("agent.model=dreamerv3", "agent.behavior=dreamerv3"),
 }
 
 

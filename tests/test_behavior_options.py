@@ -169,11 +169,16 @@ def test_behavior_bundles_set_their_fields_and_bad_values_are_named():
                                    "agent.return_norm_decay=0.5"])
         assert later.agent.actor_entropy == fields["actor_entropy"]
         assert later.agent.return_norm_decay == 0.5
-    # the adopted variant (stage 4 of the behaviour search) is v3_tanh's overrides exactly
+    # the adopted variant (stage 4 of the behaviour search) is v3_tanh's overrides exactly,
+    # with Dreamer v1's acting noise, which it was measured with
     adopted = experiments.build("halfcheetah", "hip", "tiny", ["agent.behavior=dreamerv3_tanh"])
     measured = experiments.build("halfcheetah", "hip", "tiny",
-                                 ["agent.behavior=dreamerv3", "agent.actor_dist=tanh_normal"])
+                                 ["agent.behavior=dreamerv3", "agent.actor_dist=tanh_normal",
+                                  "agent.expl_noise=0.3"])
     assert adopted.agent == dataclasses.replace(measured.agent, behavior="dreamerv3_tanh")
+    # DreamerV3 acts with the policy's sample (agent.py policy); the others add Normal(0, 0.3)
+    assert {n: f["expl_noise"] for n, f in BEHAVIORS.items()} == dict(
+        dreamerv1=0.3, dreamerv2=0.3, dreamerv3=0.0, dreamerv3_tanh=0.3)
     for item, name in (("agent.behavior=dreamerv9", "behavior"),
                        ("agent.actor_dist=gamma", "actor_dist"),
                        ("agent.actor_grad=both_ways", "actor_grad"),

@@ -165,3 +165,24 @@ def test_cpu_time_report_projects_each_run_and_applies_the_choice_rule(bench, tm
 def test_choice_rule_takes_the_cheaper_of_two_within_ten_percent(bench):
     assert bench.choose({"a": 0.50, "b": 0.46, "c": 0.2}, {"a": 9.0, "b": 3.0, "c": 1.0}) == "b"
     assert bench.choose({"a": 0.50, "b": 0.44}, {"a": 9.0, "b": 3.0}) == "a"
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "dmc-single-task"
+
+
+def test_variants_resolve_to_the_configs_their_recorded_runs_hold(bench):
+    """Every run folder kept in ``results/dmc-single-task/`` (``<task>/<variant>/config.json``)
+    holds the config its variant's overrides give today, so a variant keeps meaning the recipe
+    it measured when a bundle changes (``v3`` predates DreamerV3's imagination loss in the
+    ``dreamerv3`` bundles and pins the earlier one: without that pin this fails)."""
+    from hip_jax import experiments
+
+    records = [p for p in sorted(RESULTS.glob("**/config.json"))
+               if p.parent.name in bench.VARIANTS and p.parent.parent.name in bench.TASKS]
+    assert {p.parent.name for p in records} >= {"v1_v3tanh", "v3", "v3_r4"}
+    for path in records:
+        recorded = json.loads(path.read_text())["config"]
+        cfg = experiments.build(path.parent.parent.name, "vanilla", "smoke",
+                                [*bench.VARIANTS[path.parent.name],
+                                 f"train.env_steps={recorded['train']['env_steps']}"])
+        assert json.loads(json.dumps(cfg.to_dict())) == recorded, path

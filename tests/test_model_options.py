@@ -192,6 +192,8 @@ def test_model_bundles_set_their_fields_and_pair_with_the_actor():
                              ["agent.model=dreamerv3", "agent.behavior=dreamerv3_tanh"]).agent
     assert both.task_source == "oracle" and both.deter_size == AgentConfig.preset("tiny").deter_size
     assert all(getattr(both, k) == v for k, v in MODELS["dreamerv3"].items())
+    # DreamerV3's imagination loss (configs.yaml imag_loss slowtar False; agent.py lambda_return)
+    assert (both.imag_critic, both.imag_returns) == ("online", "next")
     assert (both.actor_grad, both.return_norm, both.actor_dist) == (
         "reinforce", "percentile", "tanh_normal")
     # a registry entry's own fields win over its bundle

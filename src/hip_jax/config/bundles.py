@@ -38,19 +38,24 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                    eval_episodes=2, episode_length=40)),
 }
 
-# Named bundles of the behaviour-learning options (``AgentConfig.behavior``). "dreamerv1" is the
-# paper's behaviour (every option at its default).
+# Named bundles of the behaviour-learning options (``AgentConfig.behavior``), acting included
+# (``expl_noise``: the Normal noise added to the policy's sample in the environment). "dreamerv1"
+# is the paper's behaviour (every option at its default).
 BEHAVIORS: dict[str, dict[str, Any]] = {
     "dreamerv1": dict(actor_dist="tanh_normal", actor_entropy=0.0, actor_grad="dynamics",
-                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
+                      actor_grad_mix=0.1, return_norm="none", reward_action=False,
+                      expl_noise=0.3),
     # DreamerV2's continuous-control actor (configs.yaml: actor dist auto -> trunc_normal,
-    # actor_grad auto -> dynamics, dmc_proprio actor_ent 1e-4)
+    # actor_grad auto -> dynamics, dmc_proprio actor_ent 1e-4); acting keeps Dreamer v1's noise
     "dreamerv2": dict(actor_dist="trunc_normal", actor_entropy=1e-4, actor_grad="dynamics",
-                      actor_grad_mix=0.1, return_norm="none", reward_action=False),
+                      actor_grad_mix=0.1, return_norm="none", reward_action=False,
+                      expl_noise=0.3),
     # DreamerV3's actor (configs.yaml: policy_dist_cont bounded_normal, imag_loss actent 3e-4,
-    # retnorm perc 5/95 rate 0.01, ac_grads False: REINFORCE)
+    # retnorm perc 5/95 rate 0.01, ac_grads False: REINFORCE), acting with the policy's sample
+    # (agent.py policy: no added noise; since 2026-12-24, results/dmc-single-task/imag-returns/)
     "dreamerv3": dict(actor_dist="bounded_normal", actor_entropy=3e-4, actor_grad="reinforce",
-                      actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
+                      actor_grad_mix=0.1, return_norm="percentile", reward_action=False,
+                      expl_noise=0.0),
     # Not a published Dreamer: DreamerV3's actor objective on Dreamer v1's tanh-Normal, a
     # deviation from the paper adopted by measurement (results/behavior-search/,
     # stage 4): the only variant that takes the Oracle out of the saturated-pose trap on the
@@ -58,7 +63,8 @@ BEHAVIORS: dict[str, dict[str, Any]] = {
     # mean |a| 0.35, target 2 -340, standing still -1 and -1,000; Dreamer v1 -257 with |a| 0.88
     # and -889). Slower than Dreamer v1 on HalfCheetah forwards at 40k, so no preset uses it.
     "dreamerv3_tanh": dict(actor_dist="tanh_normal", actor_entropy=3e-4, actor_grad="reinforce",
-                           actor_grad_mix=0.1, return_norm="percentile", reward_action=False),
+                           actor_grad_mix=0.1, return_norm="percentile", reward_action=False,
+                           expl_noise=0.3),
 }
 
 # Named bundles of the world-model and critic options (``AgentConfig.model``). "dreamerv1" is
@@ -81,19 +87,18 @@ MODELS: dict[str, dict[str, Any]] = {
     # the dyn / rep split with free bits 1 (ec526b9 loss_scales dyn 0.5, rep 0.1, dyn_loss /
     # rep_loss free 1.0; HEAD: dyn 1.0, rssm free_nats 1.0), and the critic regularised
     # towards its EMA (agent.py imag_loss slowreg 1.0; configs.yaml slowvalue rate 0.02,
-    # every 1: our soft target critic with tau 0.02). Not yet DreamerV3's: its returns and
-    # REINFORCE baseline use the online critic (configs.yaml imag_loss slowtar: False;
-    # ``imag_critic="online"``) and the return at a state counts the rewards after it
-    # (agent.py lambda_return ``rew[:, 1:]``, ``adv = ret - tarval[:, :-1]``;
-    # ``imag_returns="next"``); the bundle keeps DreamerV2's two (target critic, the reward of
-    # reaching a state in its return) until a learning run has measured the switch
-    # (results/dmc-single-task/imag-returns/README.md).
+    # every 1: our soft target critic with tau 0.02); the returns and the REINFORCE baseline
+    # from the online critic (configs.yaml imag_loss slowtar: False; ``imag_critic="online"``)
+    # and the return at a state counting the rewards after it (agent.py lambda_return
+    # ``rew[:, 1:]``, ``adv = ret - tarval[:, :-1]``; ``imag_returns="next"``), both since
+    # 2026-12-24 (results/dmc-single-task/imag-returns/: before, DreamerV2's target critic and
+    # the reward of reaching a state in its return).
     "dreamerv3": dict(symlog_obs=True, reward_dist="symexp_twohot", value_dist="symexp_twohot",
                       twohot_bins=255, head_zero_init=True, latent="categorical",
                       latent_classes=32, unimix=0.01, norm="layer", activation="silu",
                       kl_loss="split", kl_dyn_scale=0.5, kl_rep_scale=0.1, free_nats=1.0,
                       value_slowreg=1.0, target_update="soft", target_tau=0.02,
-                      imag_critic="target", imag_returns="arrival"),
+                      imag_critic="online", imag_returns="next"),
 }
 
 
