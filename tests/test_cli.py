@@ -11,7 +11,7 @@ import subprocess
 import sys
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hip_jax import experiments
@@ -178,6 +178,11 @@ def _positive_int(text: str) -> bool:
 @PROPERTY
 @given(option=st.sampled_from(["--exp", "--agent", "--preset", "--seeds"]), value=NAMES,
        sweeping=st.booleans())
+# argparse hands "--opt=--" on as an empty list (found by this test, 2026-12-24)
+@example(option="--seeds", value="--", sweeping=True)
+@example(option="--seeds", value="--", sweeping=False)
+@example(option="--preset", value="--", sweeping=False)
+@example(option="--agent", value="--", sweeping=True)
 def test_random_experiments_agents_presets_and_seeds_are_refused_naming_them(
         option, value, sweeping, capsys, monkeypatch):
     valid = {"--exp": experiments.names(), "--agent": list(experiments.AGENTS),

@@ -27,6 +27,7 @@ from hip_jax.cli.run import (
     execute,
     fail,
     initialize_distributed,
+    parse,
     select_devices,
 )
 
@@ -49,7 +50,7 @@ def main(argv=None) -> int:
                    help="continue every agent's run in --out to a larger train.env_steps")
     add_distributed_args(p)
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
-    args = p.parse_args(argv)
+    args = parse(p, argv)
     try:
         exp = experiments.get(args.exp)
         agents = tuple(a for a in (args.agents.split(",") if args.agents else exp.agents) if a)
