@@ -58,10 +58,10 @@ from hip_jax.runs import children
 # registry entry -> DreamerV3's task name in its scores file
 TASKS = {"pendulum_swingup": "dmc_pendulum_swingup", "cup_catch": "dmc_ball_in_cup_catch",
          "walker_walk": "dmc_walker_walk", "cheetah_run": "dmc_cheetah_run"}
-# the bundles DreamerV3's recipe as it was until 2026-12-24 (item 2's runs, the train-ratio
-# study's design): DreamerV2's target critic in the returns, the reward of reaching a state in its
-# return, Dreamer v1's acting noise; the bundles themselves are DreamerV3's since then
-# (results/dmc-single-task/imag-returns/), the variant ``v3_faithful``
+# the dreamerv3 bundles as they were until 2026-12-24 (item 2's runs, the train-ratio study's
+# design): DreamerV2's target critic in the returns, the reward of reaching a state in its
+# return, Dreamer v1's acting noise; the bundles as they are now (DreamerV3's, after
+# results/dmc-single-task/imag-returns/) are the variant ``v3_faithful``
 PRE_SWITCH = ("agent.imag_critic=target", "agent.imag_returns=arrival")
 V3 = ("agent.model=dreamerv3", "agent.behavior=dreamerv3", *PRE_SWITCH, "agent.expl_noise=0.3")
 VARIANTS = {
