@@ -10,7 +10,7 @@
 # SCORES: DreamerV3's scores/dmc_proprio-dreamerv3.json.gz (the device has no network: carry it).
 # VARIANTS default: the six runs that are not v3_r16 (NOTES.md row 8). Wheels in .whl/ (carried,
 # ../shared/device/wheels.sh) are installed once into /tmp/site. Env: LIMIT (default 430 s),
-# PARALLEL (default 6), RUNS, PYTHON.
+# PARALLEL (default 6), TASKS (default pendulum_swingup,cheetah_run), RUNS, PYTHON.
 set -u
 out=${1:?usage: gpu_train_ratio.sh OUT SCORES [VARIANTS]}
 scores=${2:?usage: gpu_train_ratio.sh OUT SCORES [VARIANTS]}
@@ -30,7 +30,8 @@ git log --oneline -1 2> /dev/null; date -u
 # --foreground: the signal goes to the study only, which passes one SIGTERM to each run (a second
 # one would stop a run at once, losing its chunk).
 timeout --foreground -s TERM -k 100 "${LIMIT:-430}" $py studies/dmc_single_task.py "$runs" \
-  --dreamerv3-scores "$scores" --tasks pendulum_swingup,cheetah_run --variants "$variants" \
+  --dreamerv3-scores "$scores" --tasks "${TASKS:-pendulum_swingup,cheetah_run}" \
+  --variants "$variants" \
   --seeds 3 --env-steps 100000 --parallel "${PARALLEL:-6}"
 echo "study rc=$?"; date -u
 # a study killed by -k: its runs get a second SIGTERM and stop at once (hip_jax.runs.children);
