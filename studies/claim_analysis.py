@@ -5,8 +5,11 @@
     python studies/claim_analysis.py robust DIR STEP # the rule over 1,000 bootstrap seeds, and
                                                      # exact permutation tests against vanilla
 
-``DIR`` holds ``hip``, ``vanilla`` and ``oracle``, each with ``seed_0`` ... ``seed_4``. The task
-levels (``eval_return[<level>]``) are read from the metrics, so one script serves every entry.
+``DIR`` holds ``vanilla`` and ``hip``, with ``oracle`` where the study ran it (issue 30's pair
+check runs two agents), each with ``seed_0``, ``seed_1``, ... (as many as the study ran: five in
+the claim studies, three in the pair check). The rule asks of every agent run but vanilla that
+its CI lie above vanilla's. The task levels (``eval_return[<level>]``) are read from the metrics,
+so one script serves every entry.
 """
 
 from __future__ import annotations
@@ -21,12 +24,23 @@ import numpy as np
 from hip_jax.report.analysis import interval_estimate, iqm
 
 AGENTS = ("hip", "vanilla", "oracle")
-SEEDS = 5
 
 
 def load(root: Path) -> dict:
-    return {a: [[json.loads(line) for line in open(root / a / f"seed_{s}" / "metrics.jsonl")]
-                for s in range(SEEDS)] for a in AGENTS}
+    """``{agent: [per-seed records]}`` for the agents of ``AGENTS`` found in ``root`` (vanilla
+    and hip required), seeds ``seed_0`` ... in order, as many as the folder holds."""
+    found = [a for a in AGENTS if (root / a).is_dir()]
+    if not {"hip", "vanilla"} <= set(found):
+        sys.exit(f"{root}: needs hip/ and vanilla/ (found {found})")
+    logs = {}
+    for a in found:
+        seeds = sorted((p for p in (root / a).glob("seed_*") if p.name[5:].isdigit()),
+                       key=lambda p: int(p.name[5:]))
+        if [p.name for p in seeds] != [f"seed_{i}" for i in range(len(seeds))] or not seeds:
+            sys.exit(f"{root / a}: seed folders must be seed_0 ... seed_<n-1>, found "
+                     f"{[p.name for p in seeds]}")
+        logs[a] = [[json.loads(line) for line in open(p / "metrics.jsonl")] for p in seeds]
+    return logs
 
 
 def evals(log: list, key: str = "eval_return") -> dict:
@@ -40,10 +54,12 @@ def fmt(x) -> str:
 
 def rule(root: Path) -> None:
     logs = load(root)
+    agents = list(logs)
+    others = [a for a in agents if a != "vanilla"]
     first = next(r for r in logs["hip"][0] if r.get("eval_return") is not None)
     levels = [k[len("eval_return["):-1] for k in first if k.startswith("eval_return[")]
-    common = min(max(evals(log)) for a in AGENTS for log in logs[a])
-    steps = sorted(set.intersection(*[set(evals(log)) for a in AGENTS for log in logs[a]]))
+    common = min(max(evals(log)) for a in agents for log in logs[a])
+    steps = sorted(set.intersection(*[set(evals(log)) for a in agents for log in logs[a]]))
     print(f"compared at {common} env steps (largest evaluation every seed of every agent "
           f"reached); {len(steps)} common evaluations")
 
@@ -54,7 +70,7 @@ def rule(root: Path) -> None:
             + [f"{k}[{t}]" for t in levels
                for k in ("eval_return", "eval_return_still", "eval_action_abs")]
             + ["eval_reward_mse", "eval_action_abs"])
-    for a in AGENTS:
+    for a in agents:
         print(f"\n{a}:")
         for k in keys + (["task_r2", "task_r2_in_sample"] if a == "hip" else []):
             x = at(a, k, common)
@@ -71,42 +87,48 @@ def rule(root: Path) -> None:
                       f"{np.round(x, 3).tolist()}")
         for t in levels:
             beat = at(a, f"eval_return[{t}]", common) > at(a, f"eval_return_still[{t}]", common)
-            print(f"  seeds above standing still at {t}: {int(beat.sum())} of 5")
-    print("\nthe rule at every evaluation (HiP-Dreamer's and the Oracle's CIs above vanilla's, "
-          "apart):")
+            print(f"  seeds above standing still at {t}: {int(beat.sum())} of {len(beat)}")
+    names = {"hip": "HiP-Dreamer's", "oracle": "the Oracle's"}
+    print(f"\nthe rule at every evaluation ({' and '.join(names[a] for a in others)} "
+          f"CI{'s' if len(others) > 1 else ''} above vanilla's, apart):")
     held = []
     for s in steps:
-        e = {a: interval_estimate(at(a, "eval_return", s)) for a in AGENTS}
-        ok = all(e[a].low > e["vanilla"].high for a in ("hip", "oracle"))
-        rev = any(e["vanilla"].low > e[a].high for a in ("hip", "oracle"))
+        e = {a: interval_estimate(at(a, "eval_return", s)) for a in agents}
+        ok = all(e[a].low > e["vanilla"].high for a in others)
+        rev = any(e["vanilla"].low > e[a].high for a in others)
         held.append(ok)
         print(f"  {s}: " + "  ".join(f"{a} {e[a].point:.0f} [{e[a].low:.0f},{e[a].high:.0f}]"
-                                     for a in AGENTS)
+                                     for a in AGENTS if a in e)
               + ("  APART" if ok else "") + ("  REVERSED (vanilla above one)" if rev else ""))
     print(f"rule held at {sum(held)} of {len(held)} evaluations")
 
 
 def robust(root: Path, step: int) -> None:
     logs = load(root)
-    x = {a: np.asarray([evals(log)[step] for log in logs[a]]) for a in AGENTS}
-    held = {"hip": 0, "oracle": 0, "both": 0}
+    x = {a: np.asarray([evals(log)[step] for log in logs[a]]) for a in logs}
+    others = [a for a in x if a != "vanilla"]
+    held = dict.fromkeys([*others, "both"], 0)
     for seed in range(1000):
         e = {a: interval_estimate(v, seed=seed) for a, v in x.items()}
-        h, o = (e[a].low > e["vanilla"].high for a in ("hip", "oracle"))
-        held["hip"] += h
-        held["oracle"] += o
-        held["both"] += h and o
-    print(f"at {step}: of 1,000 bootstrap seeds, HiP apart from vanilla in {held['hip']}, "
-          f"Oracle in {held['oracle']}, both in {held['both']}")
-    for a in ("hip", "oracle"):
+        apart = {a: e[a].low > e["vanilla"].high for a in others}
+        for a in others:
+            held[a] += apart[a]
+        held["both"] += all(apart.values())
+    names = {"hip": "HiP", "oracle": "Oracle"}
+    print(f"at {step}: of 1,000 bootstrap seeds, "
+          + ", ".join(f"{names[a]} apart from vanilla in {held[a]}" if i == 0 else
+                      f"{names[a]} in {held[a]}" for i, a in enumerate(others))
+          + (f", both in {held['both']}" if len(others) > 1 else ""))
+    for a in others:
         pooled = np.concatenate([x[a], x["vanilla"]])
         obs = iqm(x[a]) - iqm(x["vanilla"])
-        diffs = [iqm(pooled[list(c)]) - iqm(np.delete(pooled, list(c)))
-                 for c in itertools.combinations(range(2 * SEEDS), SEEDS)]
+        splits = list(itertools.combinations(range(len(pooled)), len(x[a])))
+        diffs = [iqm(pooled[list(c)]) - iqm(np.delete(pooled, list(c))) for c in splits]
         p = np.mean(np.asarray(diffs) >= obs - 1e-9)
         print(f"{a} vs vanilla: IQM difference {obs:.1f}; exact one-sided permutation p = "
-              f"{p:.4f} ({int(round(p * 252))}/252); {a} seeds above vanilla's best "
-              f"({x['vanilla'].max():.1f}): {int((x[a] > x['vanilla'].max()).sum())} of 5")
+              f"{p:.4f} ({int(round(p * len(splits)))}/{len(splits)}); {a} seeds above "
+              f"vanilla's best ({x['vanilla'].max():.1f}): "
+              f"{int((x[a] > x['vanilla'].max()).sum())} of {len(x[a])}")
 
 
 if __name__ == "__main__":
