@@ -2,7 +2,7 @@
 exits with code 2 and a message naming what is allowed, before a run starts (nothing
 compiled), for the listed cases and for random ones (hypothesis); a run folder that is in use,
 cannot be created or cannot be written is refused the same way; ``--list`` lists every
-experiment."""
+experiment; ``evaluate``, ``plot`` and ``latents`` refuse ``--opt=--`` as ``run`` does."""
 
 import dataclasses
 import os
@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hip_jax import experiments
-from hip_jax.cli import run, sweep
+from hip_jax.cli import evaluate, latents, plot, run, sweep
 from hip_jax.config import AgentConfig, EnvConfig, TrainConfig
 from hip_jax.runs import run_lock, runner
 
@@ -200,3 +200,21 @@ def test_random_experiments_agents_presets_and_seeds_are_refused_naming_them(
         return  # a valid list of agents
     assert err != "accepted", argv
     assert _named(value, err) or option in err, (argv, err)
+
+
+@pytest.mark.parametrize("command, option", [
+    *((evaluate, o) for o in ("--tasks", "--episodes", "--seeds", "--out")),
+    *((plot, o) for o in ("--out", "--reps", "--seed", "--title", "--at-step")),
+    *((latents, o) for o in ("--seed", "--out", "--perplexity", "--max-points", "--threads")),
+])
+def test_the_other_commands_refuse_an_option_given_the_end_of_options_marker(
+        command, option, tmp_path, capsys, monkeypatch):
+    """argparse hands ``--episodes=--`` on as ``[]`` (evaluate's ended in a ``TypeError``,
+    the paths passed as unset): every command refuses it naming the option, before it reads the
+    folder (which does not exist here)."""
+    _forbid_runs(monkeypatch)
+    with pytest.raises(SystemExit) as exit_:
+        command.main([str(tmp_path / "none"), f"{option}=--"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and f"{option}='--' is invalid" in err, err
+

@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hip_jax import run_folder
+from hip_jax.cli.args import parse
 from hip_jax.report.video import RenderError
 
 OUT = "evaluation"
@@ -148,7 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default=None, help=f"output folder (default RUN_DIR/{OUT})")
     p.add_argument("--video", action="store_true",
                    help="also render one clip per agent and task, and a side-by-side clip")
-    args = p.parse_args(argv)
+    args = parse(p, argv)
     folder = Path(args.run_dir)
     try:
         if args.episodes < 1:

@@ -14,6 +14,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from hip_jax.cli.args import parse
 from hip_jax.report.latents import FILE_NAME, LatentsFileError, figure_from_runs
 
 
@@ -37,7 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--record", action="store_true",
                         help="first record RUN_DIR/latents.npz from the newest checkpoint (a run "
                              "stopped before its end)")
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     if args.record:
         from hip_jax.run_folder import RunFolderError
         from hip_jax.runs.runner import Run

@@ -12,6 +12,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from hip_jax.cli.args import parse
 from hip_jax.report.plots import make_report
 
 
@@ -29,7 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--at-step", help="report the runs as they were at N env steps, or "
                         "'common': at the largest evaluation step every seed of every agent "
                         "reached (runs stopped at different points compare at equal budget)")
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     at_step = args.at_step
     if at_step is not None and at_step != "common":
         try:

@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 
 from hip_jax import experiments
+from hip_jax.cli.args import fail, parse
 
 
 def parser(prog: str = "python -m hip_jax.run") -> argparse.ArgumentParser:
@@ -98,23 +99,6 @@ def select_devices(spec: str | None):
         raise ValueError(f"--devices={n} is invalid: allowed 'all' or a number from 1 to "
                          f"{len(devices)}")
     return tuple(devices[:n])
-
-
-def fail(message: str) -> None:
-    print(f"error: {message}", file=sys.stderr)
-    raise SystemExit(2)
-
-
-def parse(p: argparse.ArgumentParser, argv) -> argparse.Namespace:
-    """``p.parse_args(argv)``, refusing an option given ``--`` as its value (``--seeds=--``):
-    argparse drops the ``--`` (its end-of-options marker) from the value and hands on an empty
-    list, which would reach the checks as a value of the wrong type or pass as unset."""
-    args = p.parse_args(argv)
-    for action in p._actions:
-        if action.option_strings and getattr(args, action.dest, None) == [] and not action.nargs:
-            fail(f"{action.option_strings[0]}='--' is invalid: '--' ends the options, it is not "
-                 "a value")
-    return args
 
 
 def main(argv=None) -> int:

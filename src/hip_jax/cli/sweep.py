@@ -22,14 +22,8 @@ import sys
 from pathlib import Path
 
 from hip_jax import experiments
-from hip_jax.cli.run import (
-    add_distributed_args,
-    execute,
-    fail,
-    initialize_distributed,
-    parse,
-    select_devices,
-)
+from hip_jax.cli.args import fail, parse
+from hip_jax.cli.run import add_distributed_args, execute, initialize_distributed, select_devices
 
 
 def main(argv=None) -> int:
