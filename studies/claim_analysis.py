@@ -15,32 +15,25 @@ so one script serves every entry.
 from __future__ import annotations
 
 import itertools
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from hip_jax.report.analysis import interval_estimate, iqm
+from hip_jax.report.plots import find_runs
 
 AGENTS = ("hip", "vanilla", "oracle")
 
 
 def load(root: Path) -> dict:
     """``{agent: [per-seed records]}`` for the agents of ``AGENTS`` found in ``root`` (vanilla
-    and hip required), seeds ``seed_0`` ... in order, as many as the folder holds."""
-    found = [a for a in AGENTS if (root / a).is_dir()]
-    if not {"hip", "vanilla"} <= set(found):
-        sys.exit(f"{root}: needs hip/ and vanilla/ (found {found})")
-    logs = {}
-    for a in found:
-        seeds = sorted((p for p in (root / a).glob("seed_*") if p.name[5:].isdigit()),
-                       key=lambda p: int(p.name[5:]))
-        if [p.name for p in seeds] != [f"seed_{i}" for i in range(len(seeds))] or not seeds:
-            sys.exit(f"{root / a}: seed folders must be seed_0 ... seed_<n-1>, found "
-                     f"{[p.name for p in seeds]}")
-        logs[a] = [[json.loads(line) for line in open(p / "metrics.jsonl")] for p in seeds]
-    return logs
+    and hip required), seeds in order, as many as each folder holds (``report.plots.find_runs``
+    reads them)."""
+    runs = {r.agent: r for r in find_runs(root) if r.agent in AGENTS}
+    if not {"hip", "vanilla"} <= set(runs):
+        sys.exit(f"{root}: needs hip/ and vanilla/ run folders (found {sorted(runs)})")
+    return {a: list(runs[a].records.values()) for a in AGENTS if a in runs}
 
 
 def evals(log: list, key: str = "eval_return") -> dict:
