@@ -10,7 +10,8 @@
 # SCORES: DreamerV3's scores/dmc_proprio-dreamerv3.json.gz (the device has no network: carry it).
 # VARIANTS default: the six runs that are not v3_r16 (NOTES.md row 8). Wheels in .whl/ (carried,
 # ../shared/device/wheels.sh) are installed once into /tmp/site. Env: LIMIT (default 430 s),
-# PARALLEL (default 6), TASKS (default pendulum_swingup,cheetah_run), RUNS, PYTHON.
+# PARALLEL (default 6), TASKS (default pendulum_swingup,cheetah_run), ENV_STEPS (default 100000:
+# the CPU path's shorter budgets, studies/cpu_train_ratio.sh, for rule (b) only), RUNS, PYTHON.
 set -u
 out=${1:?usage: gpu_train_ratio.sh OUT SCORES [VARIANTS]}
 scores=${2:?usage: gpu_train_ratio.sh OUT SCORES [VARIANTS]}
@@ -32,7 +33,7 @@ git log --oneline -1 2> /dev/null; date -u
 timeout --foreground -s TERM -k 100 "${LIMIT:-430}" $py studies/dmc_single_task.py "$runs" \
   --dreamerv3-scores "$scores" --tasks "${TASKS:-pendulum_swingup,cheetah_run}" \
   --variants "$variants" \
-  --seeds 3 --env-steps 100000 --parallel "${PARALLEL:-6}"
+  --seeds 3 --env-steps "${ENV_STEPS:-100000}" --parallel "${PARALLEL:-6}"
 echo "study rc=$?"; date -u
 # a study killed by -k: its runs get a second SIGTERM and stop at once (hip_jax.runs.children);
 # the backstop for any left, which would hold the folders on a warm machine
