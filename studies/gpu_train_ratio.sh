@@ -10,7 +10,7 @@
 # SCORES: DreamerV3's scores/dmc_proprio-dreamerv3.json.gz (the device has no network: carry it).
 # VARIANTS default: the six runs that are not v3_r16 (NOTES.md row 8). Wheels in .whl/ (carried,
 # ../shared/device/wheels.sh) are installed once into /tmp/site. Env: LIMIT (default 430 s),
-# PARALLEL (default 6), TASKS (default pendulum_swingup,cheetah_run), ENV_STEPS (default 100000:
+# INSTALL_ONLY=1 (install the wheels, then stop), PARALLEL (default 6), TASKS (default pendulum_swingup,cheetah_run), ENV_STEPS (default 100000:
 # the CPU path's shorter budgets, studies/cpu_train_ratio.sh, for rule (b) only), RUNS, PYTHON.
 set -u
 out=${1:?usage: gpu_train_ratio.sh OUT SCORES [VARIANTS]}
@@ -23,6 +23,7 @@ if ls .whl/*.whl > /dev/null 2>&1 && [ ! -f /tmp/site/.installed ]; then
   $py -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
     --target /tmp/site .whl/*.whl && touch /tmp/site/.installed || exit 3
 fi
+[ -n "${INSTALL_ONLY:-}" ] && exit 0  # the wheels only (gpu_train_ratio_owed.sh, before its lanes)
 [ -d /tmp/site ] && export PYTHONPATH=/tmp/site
 export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}" MUJOCO_GL=disable XLA_PYTHON_CLIENT_MEM_FRACTION=0.1
 mkdir -p "$out"

@@ -10,12 +10,8 @@ set -u
 cd "$(dirname "$0")/.."
 mkdir -p "$OUT"
 S=.gpu_snapshot/dmc_proprio-dreamerv3.json.gz
-py=${PYTHON:-python3}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2> /dev/null
-if ls .whl/*.whl > /dev/null 2>&1 && [ ! -f /tmp/site/.installed ]; then  # once, before the lanes
-  $py -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
-    --target /tmp/site .whl/*.whl && touch /tmp/site/.installed
-fi
+INSTALL_ONLY=1 bash studies/gpu_train_ratio.sh "$OUT" $S || exit 3  # once, before the lanes
 LIMIT=${LA:-430} RUNS=/tmp/tr TASKS=cheetah_run PARALLEL=3 bash studies/gpu_train_ratio.sh \
   "$OUT/a" $S v3_r4,v3_r4_len64,v3_r4_size1m > "$OUT/a.log" 2>&1 &
 if [ "${R16:-1}" = 1 ]; then
