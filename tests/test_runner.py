@@ -127,6 +127,27 @@ def test_same_seed_same_run(runs, tmp_path):
         assert strip(a) == strip(b)
 
 
+def test_a_resumed_run_lowers_its_chunk_to_the_fresh_runs_program(runs, tmp_path):
+    """The chunk a resumed run compiles is the program a fresh run compiled, so a resume takes it
+    from the persistent compilation cache. Restored arrays are committed to the device and a
+    jitted init's outputs were not: ``jax.jit`` annotated the restored arguments' shardings and
+    every resume compiled its chunk again (minutes, found 2026-12-24)."""
+    from hip_jax.runs.checkpoint import Checkpointer
+    from hip_jax.runs.runner import keys_of, seed_ids
+
+    _, _, config = runs["hip"]
+    assert Run(config, SEEDS, tmp_path / "run", progress=False).execute(max_chunks=1) is None
+    run = Run(config, SEEDS, tmp_path / "run", progress=False)
+    ids = seed_ids(SEEDS)
+    init = jax.jit(lambda i: jax.vmap(run.trainer.init)(keys_of(i)))
+    _, fresh, _ = run._restore(Checkpointer(tmp_path / "empty"), init, ids)
+    start, restored, _ = run._restore(Checkpointer(tmp_path / "run" / "checkpoints"), init, ids)
+    assert start == 1
+    chunk = jax.jit(jax.vmap(run.trainer.chunk, in_axes=(0, None)))
+    active = np.asarray(run.trainer.active_epochs(start))
+    assert chunk.lower(restored, active).as_text() == chunk.lower(fresh, active).as_text()
+
+
 def test_resume_gives_the_uninterrupted_metrics(runs, tmp_path):
     folder, _, config = runs["hip"]
     assert Run(config, SEEDS, tmp_path, progress=False).execute(max_chunks=2) is None

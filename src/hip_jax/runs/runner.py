@@ -228,7 +228,7 @@ class Run:
         """``(start chunk, state, evaluation history)``: the latest usable checkpoint (damaged
         later ones set aside, :meth:`Checkpointer.set_aside`), or a fresh state."""
         if ckpt.latest_step() is None:
-            return 0, init(ids), []
+            return 0, self._placed(init(ids)), []
         several = jax.process_count() > 1
         if jax.process_index() == 0:  # the last chunk of a smaller budget (extension) is not
             short = extension.partial_chunks(  # a state of this run: go on from the one before
@@ -239,7 +239,7 @@ class Run:
         if several:
             _barrier(f"hip_jax/{self.run_dir}/partial_chunks")
         if ckpt.latest_step() is None:  # the old run was one short chunk: start over
-            return 0, init(ids), []
+            return 0, self._placed(init(ids)), []
         template = jax.eval_shape(getattr(init, "jitted", init), ids)
         if self.sharding is not None:
             template = jax.tree_util.tree_map(
@@ -262,7 +262,19 @@ class Run:
         grown = extension.grow(state, self.trainer.capacity)
         if grown is not state and self.sharding is not None:  # the chunk takes the seed mesh
             grown = jax.device_put(grown, self.sharding)
-        return start, grown, list(meta.get("eval_history", []))
+        return start, self._placed(grown), list(meta.get("eval_history", []))
+
+    def _placed(self, state):
+        """``state`` with every leaf committed to the run's device, fresh or restored alike.
+        Restored arrays are committed (the checkpoint puts each on a device); a jitted init's
+        outputs from host inputs are not, and ``jax.jit`` lowers the chunk differently for the
+        two (sharding annotations on its arguments), so a resumed run missed the persistent
+        compilation cache and compiled its chunk again: minutes per resume on these cores and
+        on a GPU (found 2026-12-24). ``device_put`` to the device they are on aliases the buffers
+        (no copy). With a mesh (``devices``) init and restore both place on it already."""
+        if self.sharding is not None:
+            return state
+        return jax.device_put(state, jax.devices()[0])
 
     def _execute(self, stop, lock, max_chunks):
         cfg, trainer = self.config, self.trainer
