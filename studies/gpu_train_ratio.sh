@@ -10,8 +10,9 @@
 # SCORES: DreamerV3's scores/dmc_proprio-dreamerv3.json.gz (the device has no network: carry it).
 # VARIANTS default: the six runs that are not v3_r16 (NOTES.md row 8). Wheels in .whl/ (carried,
 # ../shared/device/wheels.sh) are installed once into /tmp/site. Env: LIMIT (default 430 s),
-# INSTALL_ONLY=1 (install the wheels, then stop), PARALLEL (default 6), TASKS (default pendulum_swingup,cheetah_run), ENV_STEPS (default 100000:
-# the CPU path's shorter budgets, studies/cpu_train_ratio.sh, for rule (b) only), RUNS, PYTHON.
+# INSTALL_ONLY=1 (install the wheels, then stop), PARALLEL (default 6), TASKS (default
+# pendulum_swingup,cheetah_run), ENV_STEPS (default 100000: the CPU path's shorter budgets,
+# studies/cpu_train_ratio.sh, for rule (b) only), RUNS, PYTHON.
 set -u
 out=${1:?usage: gpu_train_ratio.sh OUT SCORES [VARIANTS]}
 scores=${2:?usage: gpu_train_ratio.sh OUT SCORES [VARIANTS]}
