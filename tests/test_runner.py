@@ -341,21 +341,36 @@ def _steps(folder):
     return sorted(int(p.name) for p in (folder / "checkpoints").iterdir() if p.name.isdigit())
 
 
-# The command line, with chunk 1's records held until the signal has come: the stop is then at
-# the boundary of chunk 1 however the machine's load delays the signal.
-HOLD_FIRST_CHUNK = textwrap.dedent("""
-    import runpy, sys, time
+# The command line, with chunk HOLD's records held until the signal has come: the stop is then at
+# the boundary of that chunk however the machine's load delays the signal.
+HOLD_CHUNK = textwrap.dedent("""
+    import os, runpy, sys, time
     from hip_jax.runs import preemption, runner
-    log = runner.log_chunk
+    log, hold = runner.log_chunk, int(os.environ["HOLD"])
     def held(c, *args):
         log(c, *args)
         deadline = time.time() + 300
-        while c == 0 and not preemption._ACTIVE.requested and time.time() < deadline:
+        while c == hold and not preemption._ACTIVE.requested and time.time() < deadline:
             time.sleep(0.01)
     runner.log_chunk = held
     sys.argv[0] = "hip_jax.run"
     runpy.run_module("hip_jax.run", run_name="__main__")
 """)
+
+
+def _signal_after_records(args, metrics, hold, lines):
+    """Start the held command line, send SIGTERM once ``metrics`` has ``lines`` records, return
+    ``(returncode, stderr)``."""
+    proc = subprocess.Popen([sys.executable, "-c", HOLD_CHUNK, *args], env={
+        **os.environ, "HOLD": str(hold)}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        text=True)
+    deadline = time.time() + 600
+    while proc.poll() is None and time.time() < deadline and not (
+            metrics.exists() and len(metrics.read_text().splitlines()) >= lines):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=600)[1]
+    return proc.returncode, err
 
 
 def test_sigterm_stops_at_a_chunk_boundary_and_the_rerun_gives_the_uninterrupted_metrics(
@@ -366,16 +381,9 @@ def test_sigterm_stops_at_a_chunk_boundary_and_the_rerun_gives_the_uninterrupted
     folder, result, _ = runs["hip"]
     args = ["--exp", EXP, "--agent", "hip", "--seeds", str(SEEDS), "--preset", "tiny", "--out",
             str(tmp_path), "--no-progress", "train.checkpoint_every=3"]
-    proc = subprocess.Popen([sys.executable, "-c", HOLD_FIRST_CHUNK, *args],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     metrics = tmp_path / "seed_0" / "metrics.jsonl"
-    deadline = time.time() + 600
-    while proc.poll() is None and time.time() < deadline and not (
-            metrics.exists() and metrics.read_text()):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    err = proc.communicate(timeout=600)[1]
-    assert proc.returncode == 143, err[-3000:]
+    returncode, err = _signal_after_records(args, metrics, hold=0, lines=1)
+    assert returncode == 143, err[-3000:]
     assert "SIGTERM received: stopping after the current chunk" in err
     assert "stopped by SIGTERM after chunk 1 of 3, checkpoint saved" in err
     assert "Traceback" not in err
@@ -385,6 +393,24 @@ def test_sigterm_stops_at_a_chunk_boundary_and_the_rerun_gives_the_uninterrupted
     assert again.returncode == 0, again.stderr[-3000:]
     assert json.loads((tmp_path / "done.json").read_text()) == result
     assert not (tmp_path / "run.lock").exists()  # released on a normal exit too
+    _same_metrics(tmp_path, folder)
+
+
+def test_sigterm_in_the_last_chunk_lets_the_run_finish(runs, tmp_path):
+    """SIGTERM once the last chunk's records are written: there is nothing left to resume, so
+    the run ends as a finished one (exit 0, done.json, the uninterrupted metrics) instead of
+    asking for a rerun."""
+    folder, result, _ = runs["hip"]
+    args = ["--exp", EXP, "--agent", "hip", "--seeds", str(SEEDS), "--preset", "tiny", "--out",
+            str(tmp_path), "--no-progress", "train.checkpoint_every=3"]
+    lines = len(read_metrics(folder / "seed_0" / "metrics.jsonl"))
+    returncode, err = _signal_after_records(args, tmp_path / "seed_0" / "metrics.jsonl",
+                                            hold=2, lines=lines)
+    assert returncode == 0, err[-3000:]
+    assert "SIGTERM received: stopping after the current chunk" in err
+    assert "stopped by SIGTERM" not in err and "Traceback" not in err
+    assert json.loads((tmp_path / "done.json").read_text()) == result
+    assert not (tmp_path / "run.lock").exists()
     _same_metrics(tmp_path, folder)
 
 

@@ -358,7 +358,7 @@ class Run:
                 if bar is not None:
                     bar.update(n_active * steps_per_epoch * self.seeds)
                     bar.set_postfix(eval=f"{np.mean(final):.1f}", chunk_s=f"{seconds:.1f}")
-                if signum:
+                if signum and not last:  # a signal in the last chunk: the run finishes
                     with writing("a checkpoint"):
                         ckpt.wait()
                     raise Preempted(signum, c + 1, trainer.num_chunks, str(self.run_dir))
