@@ -6,7 +6,7 @@
 # is taken from the first of RUNS... that holds it (a CPU path's OUT, the kept H200 folders).
 #   bash studies/train_ratio_report.sh OUT SCORES RUNS...
 # e.g. bash studies/train_ratio_report.sh /tmp/trr SCORES /work/trcpu \
-#        results/dmc-single-task/train-ratio/h200
+#        results/dmc-single-task/train-ratio/h200 results/dmc-single-task/train-ratio/h100
 set -u
 out=${1:?usage: train_ratio_report.sh OUT SCORES RUNS...}
 scores=${2:?usage: train_ratio_report.sh OUT SCORES RUNS...}
