@@ -170,7 +170,8 @@ class Run:
 
         ``max_chunks``: stop after that many chunks in this call (as a preempted job would) and
         return None; calling again resumes from the last checkpoint. SIGTERM and SIGINT stop the
-        run at the next chunk boundary with a checkpoint and raise :class:`Preempted`. With
+        run at the next chunk boundary with a checkpoint and raise :class:`Preempted` (during the
+        last chunk they let the run finish: nothing would be left to resume). With
         ``train.video_every`` and no OpenGL backend, ``RenderError`` before anything compiles.
         """
         self.video.check()
