@@ -8,7 +8,11 @@
 # OUT: the run folders (OUT/<task>/<variant>); SCORES: DreamerV3's
 # scores/dmc_proprio-dreamerv3.json.gz. LANE (a or b) runs one lane in the foreground; without
 # it both start in the background, logging to OUT/lane_<a|b>.log. A SIGTERM to a lane passes on
-# to its run (which checkpoints its chunk and stops) and starts nothing more. Env: PYTHON.
+# to its run (which checkpoints its chunk and stops) and starts nothing more. Env: PYTHON; KEEP, a
+# folder (e.g. results/dmc-single-task/train-ratio/cpu) that survives the machine: each run's
+# per-seed metrics.jsonl, its config.json, done.json and log are copied there when it ends
+# (finished or stopped), and a run whose KEEP/<task>/<variant>/done.json exists is not run again
+# (a fresh machine has lost OUT, not what KEEP holds).
 set -u
 out=${1:?usage: cpu_train_ratio.sh OUT SCORES [LANE]}
 scores=${2:?usage: cpu_train_ratio.sh OUT SCORES [LANE]}
@@ -16,7 +20,7 @@ cd "$(dirname "$0")/.."
 py=${PYTHON:-python3}
 # task:variant:env_steps, the design's budgets; lanes balanced by projected CPU hours (a 2.4 h,
 # b 2.1 h alone; the two side by side take about twice that)
-lane_a="cheetah_run:v3_r4:26000 cheetah_run:v3_r16:6000 pendulum_swingup:v3_r16:6000"
+lane_a="cheetah_run:v3_r4:26000 cheetah_run:v3_r16:6000"  # pendulum_swingup v3_r16: the H100 (train-ratio/h100/)
 lane_b="cheetah_run:v3_r4_size1m:30000 cheetah_run:v3_r4_len64:14000"
 if [ $# -lt 3 ]; then
   mkdir -p "$out"
@@ -32,6 +36,9 @@ trap 'stop=1; [ -n "$pid" ] && kill -TERM "$pid"' TERM INT
 for r in $runs; do
   IFS=: read -r task variant steps <<< "$r"
   [ $stop = 1 ] && break
+  if [ -n "${KEEP:-}" ] && [ -f "$KEEP/$task/$variant/done.json" ]; then
+    echo "$(date -u +%FT%TZ) $task $variant: done in $KEEP, skipped"; continue
+  fi
   echo "$(date -u +%FT%TZ) $task $variant to $steps env steps"
   $py studies/dmc_single_task.py "$out" --dreamerv3-scores "$scores" --tasks "$task" \
     --variants "$variant" --seeds 3 --env-steps "$steps" --parallel 1 &
@@ -40,4 +47,10 @@ for r in $runs; do
   if [ $stop = 1 ]; then wait $pid; rc=$?; fi  # a trapped signal ends the first wait early
   pid=
   echo "$(date -u +%FT%TZ) $task $variant: rc=$rc"
+  if [ -n "${KEEP:-}" ] && [ -d "$out/$task/$variant" ]; then
+    (cd "$out" && find "$task/$variant" -maxdepth 2 \( -name metrics.jsonl -o -name config.json \
+      -o -name done.json \) -print0; printf '%s\0' "$task/$variant.log") |
+      (cd "$out" && xargs -0 cp --parents -t "$KEEP" 2> /dev/null)
+    echo "$(date -u +%FT%TZ) $task $variant: kept in $KEEP"
+  fi
 done

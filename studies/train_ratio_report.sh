@@ -17,6 +17,18 @@ tasks=pendulum_swingup,cheetah_run
 others="v3_r4 v3_r16 v3_r4_len64 v3_r4_size1m"  # beside v3, the base
 rm -rf "$out" && mkdir -p "$out"
 owed=()  # runs missing or unfinished: the choice then reads only part of the study
+# a run without done.json that still reached its budget: every seed's last record at the config's
+# train.env_steps (a run stopped by a signal after its last chunk, before the runner let it finish)
+reached() {
+  $py - "$1" <<'PY'
+import json, pathlib, sys
+run = pathlib.Path(sys.argv[1])
+budget = json.loads((run / "config.json").read_text())["config"]["train"]["env_steps"]
+seeds = sorted(run.glob("seed_*/metrics.jsonl"))
+last = [json.loads(p.read_text().splitlines()[-1])["env_steps"] for p in seeds if p.read_text().strip()]
+sys.exit(0 if seeds and len(last) == len(seeds) and min(last) >= budget else 1)
+PY
+}
 for task in ${tasks//,/ }; do
   mkdir -p "$out/$task"
   ln -s "$PWD/results/dmc-single-task/h200/$task/v3" "$out/$task/v3"
@@ -26,7 +38,9 @@ for task in ${tasks//,/ }; do
       if [ -f "$src/config.json" ]; then ln -s "$src" "$out/$task/$v"; echo "$task $v: $src"; break; fi
     done
     if [ ! -e "$out/$task/$v" ]; then owed+=("$task $v (no run)")
-    elif [ ! -f "$out/$task/$v/done.json" ]; then owed+=("$task $v (not finished)"); fi
+    elif [ ! -f "$out/$task/$v/done.json" ] && ! reached "$out/$task/$v"; then
+      owed+=("$task $v (not finished)")
+    fi
   done
 done
 $py studies/dmc_single_task.py "$out" --dreamerv3-scores "$scores" --report-only \
