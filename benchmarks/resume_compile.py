@@ -6,7 +6,11 @@ A resumed run must take its chunk program from the cache the fresh run filled
 with each runner on the same machine, side by side, each with its own empty cache directory:
 
     HIP_JAX_CACHE=$(mktemp -d) python benchmarks/resume_compile.py OUT \
-        [--exp pendulum_2 --agent hip --preset smoke --seeds 3]
+        [--exp pendulum_2 --agent hip --preset smoke --seeds 3] [OVERRIDE ...]
+
+(overrides as on ``hip_jax.run``'s command line, e.g. ``agent.model=dreamerv3``). On a GPU it
+also splits a first chunk into compilation and work: the fresh call against its own
+``chunk_seconds``, and against the resume, which takes the program from the cache.
 
 It prints and writes ``OUT/resume_compile.json``: the wall seconds of each call, each chunk's
 ``chunk_seconds`` (seed 0's records), and the ``jit_chunk`` entries the cache holds after it.
@@ -28,7 +32,8 @@ def main(argv=None) -> dict:
     p.add_argument("--agent", default="hip")
     p.add_argument("--preset", default="smoke")
     p.add_argument("--seeds", type=int, default=3)
-    a = p.parse_args(argv)
+    p.add_argument("overrides", nargs="*", help="section.field=value, as for hip_jax.run")
+    a = p.parse_intermixed_args(argv)
     if a.out.exists():
         p.error(f"{a.out} exists: the fresh run needs a new folder")
 
@@ -41,9 +46,12 @@ def main(argv=None) -> dict:
     from hip_jax.run_folder import read_metrics
     from hip_jax.runs.runner import Run
 
-    config = experiments.build(a.exp, a.agent, a.preset)
+    try:
+        config = experiments.build(a.exp, a.agent, a.preset, a.overrides)
+    except ValueError as err:  # a bad name or value, before anything compiles
+        p.error(str(err))
     result = {"commit": commit(), "exp": a.exp, "agent": a.agent, "preset": a.preset,
-              "seeds": a.seeds, "cache": str(cache)}
+              "seeds": a.seeds, "overrides": a.overrides, "cache": str(cache)}
     for name in ("fresh", "resume"):  # one chunk each: the resume restores the fresh chunk's state
         t0 = time.perf_counter()
         Run(config, a.seeds, a.out, progress=False).execute(max_chunks=1)
