@@ -43,12 +43,7 @@ for i in "${!pids[@]}"; do
   done
   echo "$(date -u +%FT%TZ) $a: rc=$rc"
   [ "$rc" = 0 ] || rc_all=$rc
-  if [ -n "${KEEP:-}" ] && [ -d "$out/$a" ]; then
-    (cd "$out" && find "$a" -maxdepth 2 \( -name metrics.jsonl -o -name config.json \
-      -o -name done.json \) -print0; printf '%s\0' "$a.log") |
-      (cd "$out" && xargs -0 cp --parents -t "$KEEP" 2> /dev/null)
-    echo "$(date -u +%FT%TZ) $a: kept in $KEEP"
-  fi
+  [ -n "${KEEP:-}" ] && bash studies/keep_run.sh "$out" "$a" "$KEEP"
 done
 [ "$rc_all" = 0 ] || exit "$rc_all"
 { $py studies/claim_analysis.py rule "$out" && $py studies/claim_analysis.py robust "$out" "$steps"; } \

@@ -47,10 +47,5 @@ for r in $runs; do
   if [ $stop = 1 ]; then wait $pid; rc=$?; fi  # a trapped signal ends the first wait early
   pid=
   echo "$(date -u +%FT%TZ) $task $variant: rc=$rc"
-  if [ -n "${KEEP:-}" ] && [ -d "$out/$task/$variant" ]; then
-    (cd "$out" && find "$task/$variant" -maxdepth 2 \( -name metrics.jsonl -o -name config.json \
-      -o -name done.json \) -print0; printf '%s\0' "$task/$variant.log") |
-      (cd "$out" && xargs -0 cp --parents -t "$KEEP" 2> /dev/null)
-    echo "$(date -u +%FT%TZ) $task $variant: kept in $KEEP"
-  fi
+  [ -n "${KEEP:-}" ] && bash studies/keep_run.sh "$out" "$task/$variant" "$KEEP"
 done
