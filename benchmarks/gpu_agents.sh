@@ -14,9 +14,10 @@
 #     agent.behavior=dreamerv3_tanh train.env_steps=200000
 # Writes into OUT_DIR only a few flat files: the agents' logs, curves.png, summary.csv,
 # final_table.md, final_table_common.md (at the step every seed reached) and metrics.tgz
-# (every seed's metrics.jsonl). With RUNS=DIR the run folders live in DIR (default: a fresh
-# temporary folder), so that a second call on the same warm machine continues the runs (a run
-# folder that exists is resumed) instead of starting over.
+# (every seed's metrics.jsonl, each run's config.json and, once it finished, done.json). With
+# RUNS=DIR the run folders live in DIR (default: a fresh temporary folder), so that a second
+# call on the same warm machine continues the runs (a run folder that exists is resumed) instead
+# of starting over.
 set -u
 report=${1:?out dir}; minutes=${2:-8}; shift 2 || true
 exp=${1:-halfcheetah_target_velocity_inter}; shift || true
@@ -37,7 +38,7 @@ cp "$out"/sweep/curves.png "$out"/sweep/summary.csv "$out"/sweep/final_table.md 
 # the agents stop at different points when the time is up: the table at equal budget too
 python -m hip_jax.plot "$out/sweep" --at-step common --out "$out/common/curves.png" &&
   cp "$out"/common/final_table.md "$report"/final_table_common.md
-tar czf "$report/metrics.tgz" -C "$out" $(cd "$out" && find sweep -name metrics.jsonl -o -name config.json)
+tar czf "$report/metrics.tgz" -C "$out" $(cd "$out" && find sweep -name metrics.jsonl -o -name config.json -o -name done.json)
 for agent in hip vanilla oracle; do
   echo "== $agent"; grep -v "warp\|GLFW\|warn" "$out/$agent.log" | tail -3
   for s in $(seq 0 $((seeds - 1))); do
