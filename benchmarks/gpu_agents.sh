@@ -38,7 +38,10 @@ cp "$out"/sweep/curves.png "$out"/sweep/summary.csv "$out"/sweep/final_table.md 
 # the agents stop at different points when the time is up: the table at equal budget too
 python -m hip_jax.plot "$out/sweep" --at-step common --out "$out/common/curves.png" &&
   cp "$out"/common/final_table.md "$report"/final_table_common.md
-tar czf "$report/metrics.tgz" -C "$out" $(cd "$out" && find sweep -name metrics.jsonl -o -name config.json -o -name done.json)
+# the files studies/keep_run.sh keeps of a run (config.json, done.json, per-seed metrics.jsonl)
+rm -rf "$out/keep"
+for agent in hip vanilla oracle; do bash studies/keep_run.sh "$out/sweep" "$agent" "$out/keep/sweep" > /dev/null; done
+tar czf "$report/metrics.tgz" -C "$out/keep" sweep
 for agent in hip vanilla oracle; do
   echo "== $agent"; grep -v "warp\|GLFW\|warn" "$out/$agent.log" | tail -3
   for s in $(seq 0 $((seeds - 1))); do
