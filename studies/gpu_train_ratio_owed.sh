@@ -9,7 +9,10 @@
 #   (b) pendulum_swingup v3_r16 to 100k (it ran to 6k only, the choice's budget, on an H100).
 #   OUT=... bash studies/gpu_train_ratio_owed.sh     (the device tool sets OUT)
 # Carry [".whl", ".gpu_snapshot"] with DreamerV3's scores file in .gpu_snapshot/. Env: VARIANT,
-# LA, LB (each lane's LIMIT, default 430 s), R16=0 to leave lane (b) out (once it is done).
+# LA, LB (each lane's LIMIT, default 430 s), R16=0 to leave lane (b) out (once it is done),
+# CKPT=1 to bring back each lane's run folder with its latest checkpoint as OUT/ck/LANE.tgz.NN
+# (parts of 16 MB, under the device tool's file limit; the tarball holds no older checkpoints), to be
+# resumed elsewhere: cat OUT/ck/a.tgz.* | tar -xz -C DIR gives DIR/tr/TASK/VARIANT.
 set -u
 cd "$(dirname "$0")/.."
 mkdir -p "$OUT"
@@ -23,4 +26,16 @@ if [ "${R16:-1}" = 1 ]; then
     bash studies/gpu_train_ratio.sh "$OUT/b" $S v3_r16 > "$OUT/b.log" 2>&1 &
 fi
 wait
+if [ "${CKPT:-}" = 1 ]; then
+  mkdir -p "$OUT/ck"
+  for lane in a b; do
+    runs=/tmp/tr; [ $lane = b ] && runs=/tmp/tr16
+    [ -d $runs ] || continue
+    # every checkpoint folder but the newest of its run, left out of the tarball
+    old=$(for c in $runs/*/*/checkpoints; do ls -d "$c"/* | sort -t/ -k7 -n | head -n -1; done)
+    tar -C /tmp -czf - $(printf -- "--exclude=%s " ${old//\/tmp\//}) "$(basename $runs)" \
+      | split -b 16000000 -d - "$OUT/ck/$lane.tgz."
+  done
+  ls -la "$OUT/ck"
+fi
 tail -n 25 "$OUT/a.log"; [ -f "$OUT/b.log" ] && tail -n 25 "$OUT/b.log"
