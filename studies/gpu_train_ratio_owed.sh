@@ -13,11 +13,25 @@
 # CKPT=1 to bring back each lane's run folder with its latest checkpoint as OUT/ck/LANE.tgz.NN
 # (parts of 16 MB, under the device tool's file limit; the tarball holds no older checkpoints), to be
 # resumed elsewhere: cat OUT/ck/a.tgz.* | tar -xz -C DIR gives DIR/tr/TASK/VARIANT.
+# Resuming such parts on a later machine: the tracked tree (~43 MB) leaves no room to carry the
+# wheels and a checkpoint in one call (64 MiB), so each call takes what fits in .gpu_up/ (one
+# part, without .whl once the wheels are installed) and this script first copies .gpu_up/* to
+# /tmp/up, which stays while the machine is warm: the calls before the last one are
+#   mkdir -p /tmp/up && cp .gpu_up/* /tmp/up/    (carry [".whl"] in the first, [".gpu_up"] after)
+# and a lane whose run folder is not there yet is unpacked from /tmp/up/LANE.tgz.* first.
 set -u
 cd "$(dirname "$0")/.."
 mkdir -p "$OUT"
 S=.gpu_snapshot/dmc_proprio-dreamerv3.json.gz
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2> /dev/null
+if [ -d .gpu_up ]; then mkdir -p /tmp/up && cp .gpu_up/* /tmp/up/; fi
+for lane in a b; do
+  runs=/tmp/tr; [ $lane = b ] && runs=/tmp/tr16
+  if [ ! -d $runs ] && ls /tmp/up/$lane.tgz.* > /dev/null 2>&1; then
+    cat /tmp/up/$lane.tgz.* | tar -xz -C /tmp || exit 4
+    echo "lane $lane: unpacked $(ls -d $runs/*/*/checkpoints/*)"
+  fi
+done
 INSTALL_ONLY=1 bash studies/gpu_train_ratio.sh "$OUT" $S || exit 3  # once, before the lanes
 LIMIT=${LA:-430} RUNS=/tmp/tr TASKS=cheetah_run PARALLEL=1 bash studies/gpu_train_ratio.sh \
   "$OUT/a" $S "${VARIANT:-v3_r4_len64}" > "$OUT/a.log" 2>&1 &
