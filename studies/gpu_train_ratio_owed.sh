@@ -2,8 +2,8 @@
 # Issue 30 item 3 (a)'s owed runs on one GPU (NOTES.md GPU row 8; train-ratio/README.md, last
 # section): the return at 100k env steps of the variants that have not reached it, two lanes of
 # studies/gpu_train_ratio.sh at once, both resumed when called again on the warm machine:
-#   (a) one cheetah_run variant, alone (VARIANT, default v3_r4_len64; then v3_r16; v3_r4_size1m
-#       reached 100k on the CPU):
+#   (a) one cheetah_run variant, alone (VARIANT, default v3_r16; v3_r4 and v3_r4_size1m reached
+#       100k on the CPU, where v3_r4_len64 goes on from its CPU-path folder):
 #       three cheetah_run runs sharing an H200 made chunks of 54-93 s and stopped at 42-66k when
 #       the session's device budget ran out (2026-12-25), and run folders go with the machine;
 #   (b) pendulum_swingup v3_r16 to 100k (it ran to 6k only, the choice's budget, on an H100).
@@ -34,7 +34,7 @@ for lane in a b; do
 done
 INSTALL_ONLY=1 bash studies/gpu_train_ratio.sh "$OUT" $S || exit 3  # once, before the lanes
 LIMIT=${LA:-430} RUNS=/tmp/tr TASKS=cheetah_run PARALLEL=1 bash studies/gpu_train_ratio.sh \
-  "$OUT/a" $S "${VARIANT:-v3_r4_len64}" > "$OUT/a.log" 2>&1 &
+  "$OUT/a" $S "${VARIANT:-v3_r16}" > "$OUT/a.log" 2>&1 &
 if [ "${R16:-1}" = 1 ]; then
   LIMIT=${LB:-430} RUNS=/tmp/tr16 TASKS=pendulum_swingup PARALLEL=1 \
     bash studies/gpu_train_ratio.sh "$OUT/b" $S v3_r16 > "$OUT/b.log" 2>&1 &
