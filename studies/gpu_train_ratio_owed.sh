@@ -23,31 +23,33 @@ set -u
 cd "$(dirname "$0")/.."
 mkdir -p "$OUT"
 S=.gpu_snapshot/dmc_proprio-dreamerv3.json.gz
+declare -A RUNS_OF=([a]=/tmp/tr [b]=/tmp/tr16)  # each lane's run folders
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2> /dev/null
 if [ -d .gpu_up ]; then mkdir -p /tmp/up && cp .gpu_up/* /tmp/up/; fi
 for lane in a b; do
-  runs=/tmp/tr; [ $lane = b ] && runs=/tmp/tr16
+  runs=${RUNS_OF[$lane]}
   if [ ! -d $runs ] && ls /tmp/up/$lane.tgz.* > /dev/null 2>&1; then
     cat /tmp/up/$lane.tgz.* | tar -xz -C /tmp || exit 4
     echo "lane $lane: unpacked $(ls -d $runs/*/*/checkpoints/*)"
   fi
 done
 INSTALL_ONLY=1 bash studies/gpu_train_ratio.sh "$OUT" $S || exit 3  # once, before the lanes
-LIMIT=${LA:-430} RUNS=/tmp/tr TASKS=cheetah_run PARALLEL=1 bash studies/gpu_train_ratio.sh \
+LIMIT=${LA:-430} RUNS=${RUNS_OF[a]} TASKS=cheetah_run PARALLEL=1 bash studies/gpu_train_ratio.sh \
   "$OUT/a" $S "${VARIANT:-v3_r16}" > "$OUT/a.log" 2>&1 &
 if [ "${R16:-1}" = 1 ]; then
-  LIMIT=${LB:-430} RUNS=/tmp/tr16 TASKS=pendulum_swingup PARALLEL=1 \
+  LIMIT=${LB:-430} RUNS=${RUNS_OF[b]} TASKS=pendulum_swingup PARALLEL=1 \
     bash studies/gpu_train_ratio.sh "$OUT/b" $S v3_r16 > "$OUT/b.log" 2>&1 &
 fi
 wait
 if [ "${CKPT:-}" = 1 ]; then
   mkdir -p "$OUT/ck"
   for lane in a b; do
-    runs=/tmp/tr; [ $lane = b ] && runs=/tmp/tr16
+    runs=${RUNS_OF[$lane]}
     [ -d $runs ] || continue
     # every checkpoint folder but the newest of its run, left out of the tarball
-    old=$(for c in $runs/*/*/checkpoints; do ls -d "$c"/* | sort -t/ -k7 -n | head -n -1; done)
-    tar -C /tmp -czf - $(printf -- "--exclude=%s " ${old//\/tmp\//}) "$(basename $runs)" \
+    old=$(for c in $runs/*/*/checkpoints; do
+      ls "$c" | sort -n | head -n -1 | sed "s|^|--exclude=${c#/tmp/}/|"; done)
+    tar -C /tmp -czf - $old "$(basename $runs)" \
       | split -b 16000000 -d - "$OUT/ck/$lane.tgz."
   done
   ls -la "$OUT/ck"
